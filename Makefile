@@ -1,0 +1,49 @@
+# sb3_naf: `make demo` and `make test` work on a fresh clone (they create .venv and install everything).
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(VENV)/bin/pip
+STAMP := $(VENV)/.sb3_naf-installed
+# CPU wheel of PyTorch first (an unpinned `torch` would pull a multi-GB CUDA build), then the package.
+TORCH_SPEC ?= torch==2.13.0
+EXTRAS ?= tests,robotics,plots
+export MUJOCO_GL ?= egl
+
+.PHONY: install demo test test-expensive lint format type benchmarks clean
+
+$(STAMP): setup.cfg pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet "$(TORCH_SPEC)"
+	$(PIP) install --quiet -e ".[$(EXTRAS)]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m sb3_naf.demo
+
+test: $(STAMP)
+	$(PY) -m pytest tests -q --durations=10
+
+test-expensive: $(STAMP)
+	$(PY) -m pytest tests -q -m expensive
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/black --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/black .
+
+type: $(STAMP)
+	$(VENV)/bin/mypy
+
+benchmarks: $(STAMP)
+	$(PY) benchmarks/throughput.py
+	$(PY) benchmarks/learning.py
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

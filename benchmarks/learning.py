@@ -1,0 +1,276 @@
+"""
+Learning curves of NAF vs SB3's DDPG, TD3 and SAC with equal env-step budgets.
+
+Hyperparameters come from ``zoo_configs/<algo>.yml`` (rl-zoo format): NAF's published settings and, for the
+baselines, SB3's defaults with Gaussian noise 0.1 (SAC: its own entropy-driven exploration). Every run is
+evaluated every ``--eval-freq`` env steps with deterministic actions on a separate, seeded env. A run
+"diverges" if training raises (e.g. a non-finite loss) or its parameters become non-finite.
+
+Runs execute in ``--jobs`` worker processes (one torch thread each) and write one CSV per run under
+``<out>/learning_runs/``, so an interrupted benchmark resumes where it stopped. The aggregate goes to
+``learning.csv``, ``learning.json``, ``learning.png`` and ``learning.md``.
+
+    python benchmarks/learning.py                               # Pendulum-v1 + Reacher-v5, 3 seeds, 4 algos
+    python benchmarks/learning.py --envs Pendulum-v1 --seeds 0 --timesteps 3000 --out /tmp/bench   # smoke run
+"""
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG_DIR = os.path.join(ROOT, "zoo_configs")
+DEFAULT_STEPS = {"Pendulum-v1": 15_000, "Reacher-v5": 30_000}
+FIELDS = ["env", "algo", "seed", "timesteps", "mean_return", "std_return", "wall_seconds", "diverged"]
+
+
+def load_config(algo: str, env_id: str) -> dict[str, Any]:
+    """Hyperparameters of ``algo`` on ``env_id`` from ``zoo_configs/<algo>.yml`` (rl-zoo format)."""
+    import yaml
+
+    with open(os.path.join(CONFIG_DIR, f"{algo}.yml")) as file:
+        configs = yaml.safe_load(file)
+    if env_id not in configs:
+        raise KeyError(f"zoo_configs/{algo}.yml has no entry for {env_id}")
+    return dict(configs[env_id])
+
+
+def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
+    """The model with its zoo hyperparameters; returns it and the config's ``n_timesteps``."""
+    import gymnasium as gym
+    from stable_baselines3 import DDPG, SAC, TD3
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    from sb3_naf import NAF
+
+    classes = {"naf": NAF, "ddpg": DDPG, "td3": TD3, "sac": SAC}
+    config = load_config(algo, env_id)
+    n_timesteps = config.pop("n_timesteps", None)
+    policy = config.pop("policy", "MlpPolicy")
+    noise_type, noise_std = config.pop("noise_type", None), config.pop("noise_std", 0.1)
+    if "policy_kwargs" in config and isinstance(config["policy_kwargs"], str):
+        config["policy_kwargs"] = eval(config["policy_kwargs"])  # rl-zoo stores policy_kwargs as a Python string
+    env = gym.make(env_id)
+    n_actions = env.action_space.shape[0]  # type: ignore[index]
+    if noise_type == "normal":
+        config["action_noise"] = NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    elif noise_type == "ornstein-uhlenbeck":
+        config["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    elif noise_type is not None:
+        raise ValueError(f"unknown noise_type {noise_type}")
+    return classes[algo](policy, env, seed=seed, verbose=0, **config), n_timesteps
+
+
+def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, eval_episodes: int, run_dir: str) -> str:
+    """Train one (env, algo, seed) and write its evaluation curve; returns the CSV path."""
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    th.set_num_threads(1)
+    path = os.path.join(run_dir, f"{env_id}_{algo}_seed{seed}.csv")
+    if os.path.exists(path):
+        with open(path) as file:
+            rows = list(csv.DictReader(file))
+        if rows and (int(rows[-1]["timesteps"]) >= timesteps or rows[-1]["diverged"] == "True"):
+            return path  # finished earlier: resume skips it
+    model, _ = build_model(algo, env_id, seed)
+    eval_env = Monitor(gym.make(env_id))
+    eval_env.reset(seed=10_000 + seed)
+    rows = []
+    start = time.time()
+    diverged = False
+    done_steps = 0
+    while done_steps < timesteps and not diverged:
+        chunk = min(eval_freq, timesteps - done_steps)
+        try:
+            model.learn(chunk, reset_num_timesteps=False)
+        except (FloatingPointError, ValueError, RuntimeError) as error:  # NAF raises NonFiniteLossError
+            print(f"{env_id} {algo} seed {seed}: training stopped: {error}", flush=True)
+            diverged = True
+        done_steps = model.num_timesteps
+        if not all(bool(th.isfinite(p).all()) for p in model.policy.parameters()):
+            diverged = True
+        if diverged:
+            mean, std = math.nan, math.nan
+        else:
+            mean, std = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
+        rows.append([env_id, algo, seed, done_steps, mean, std, round(time.time() - start, 1), diverged])
+        print(f"{env_id} {algo} seed {seed} step {done_steps}: {mean:.3f} +/- {std:.3f}", flush=True)
+    with open(path, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(FIELDS)
+        writer.writerows(rows)
+    return path
+
+
+def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (env, algo): final and best evaluation return, mean and std over seeds."""
+    summary = []
+    for env_id in sorted({r["env"] for r in rows}):
+        for algo in [a for a in ("naf", "ddpg", "td3", "sac") if any(r["algo"] == a and r["env"] == env_id for r in rows)]:
+            runs = [r for r in rows if r["env"] == env_id and r["algo"] == algo]
+            seeds = sorted({r["seed"] for r in runs})
+            finals, bests, speeds, diverged = [], [], [], 0
+            for seed in seeds:
+                curve = sorted((r for r in runs if r["seed"] == seed), key=lambda r: r["timesteps"])
+                returns = [r["mean_return"] for r in curve]
+                finals.append(returns[-1])
+                bests.append(np.nanmax(returns) if not all(math.isnan(x) for x in returns) else math.nan)
+                speeds.append(curve[-1]["timesteps"] / max(curve[-1]["wall_seconds"], 1e-9))
+                diverged += int(any(r["diverged"] for r in curve))
+            summary.append(
+                {
+                    "env": env_id,
+                    "algo": algo,
+                    "seeds": len(seeds),
+                    "timesteps": max(r["timesteps"] for r in runs),
+                    "final_mean": float(np.mean(finals)),
+                    "final_std": float(np.std(finals)),
+                    "best_mean": float(np.mean(bests)),
+                    "best_std": float(np.std(bests)),
+                    "steps_per_second": float(np.mean(speeds)),
+                    "diverged_seeds": diverged,
+                }
+            )
+    return summary
+
+
+def plot(rows: list[dict[str, Any]], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        for algo in ("naf", "ddpg", "td3", "sac"):
+            runs = [r for r in rows if r["env"] == env_id and r["algo"] == algo]
+            if not runs:
+                continue
+            steps = sorted({r["timesteps"] for r in runs})
+            curves = np.array(
+                [
+                    [
+                        np.nanmean([r["mean_return"] for r in runs if r["timesteps"] == t and r["seed"] == s] or [np.nan])
+                        for t in steps
+                    ]
+                    for s in sorted({r["seed"] for r in runs})
+                ]
+            )
+            mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+            ax.plot(steps, mean, label=algo.upper())
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        ax.set_title(env_id)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("evaluation return (mean ± std over seeds)")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Reacher-v5"])
+    parser.add_argument("--algos", nargs="+", default=["naf", "ddpg", "td3", "sac"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--timesteps", type=int, default=None, help="override the per-env budget (same for every algo)")
+    parser.add_argument("--eval-freq", type=int, default=2500)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
+    parser.add_argument("--out", default=RESULTS_DIR)
+    args = parser.parse_args()
+
+    run_dir = os.path.join(args.out, "learning_runs")
+    os.makedirs(run_dir, exist_ok=True)
+    jobs = [
+        (env_id, algo, seed, args.timesteps or DEFAULT_STEPS.get(env_id, 30_000), args.eval_freq, args.eval_episodes, run_dir)
+        for env_id in args.envs
+        for seed in args.seeds
+        for algo in args.algos
+    ]
+    # Longest runs first, so the two workers finish together.
+    jobs.sort(key=lambda job: -job[3])
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+        paths = list(pool.map(run_one, *zip(*jobs, strict=True)))
+
+    rows: list[dict[str, Any]] = []
+    for path in paths:
+        with open(path) as file:
+            for row in csv.DictReader(file):
+                rows.append(
+                    {
+                        "env": row["env"],
+                        "algo": row["algo"],
+                        "seed": int(row["seed"]),
+                        "timesteps": int(row["timesteps"]),
+                        "mean_return": float(row["mean_return"]),
+                        "std_return": float(row["std_return"]),
+                        "wall_seconds": float(row["wall_seconds"]),
+                        "diverged": row["diverged"] == "True",
+                    }
+                )
+    summary = aggregate(rows)
+    meta = metadata("cpu")
+    configs = {algo: {env_id: load_config(algo, env_id) for env_id in args.envs} for algo in args.algos}
+    write_json(
+        os.path.join(args.out, "learning.json"), {"meta": meta, "settings": vars(args), "configs": configs, "summary": summary}
+    )
+    with open(os.path.join(args.out, "learning.csv"), "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    table_rows = []
+    for s in summary:
+        ddpg = next((d for d in summary if d["env"] == s["env"] and d["algo"] == "ddpg"), None)
+        table_rows.append(
+            [
+                s["env"],
+                s["algo"].upper(),
+                s["seeds"],
+                s["timesteps"],
+                f"{s['final_mean']:.2f} ± {s['final_std']:.2f}",
+                f"{s['best_mean']:.2f} ± {s['best_std']:.2f}",
+                "" if ddpg is None or s["algo"] == "ddpg" else ("yes" if s["final_mean"] >= ddpg["final_mean"] else "no"),
+                f"{s['steps_per_second']:.0f}",
+                s["diverged_seeds"],
+            ]
+        )
+    header = ["env", "algo", "seeds", "env steps", "final return", "best return", "final ≥ DDPG", "steps/s", "diverged"]
+    markdown = "\n".join(
+        [
+            "# Learning: NAF vs DDPG, TD3, SAC",
+            "",
+            meta_markdown(meta),
+            "",
+            f"Deterministic evaluation every {args.eval_freq} steps, {args.eval_episodes} episodes; mean ± std over seeds "
+            "of the last evaluation (final) and of each seed's best evaluation (best). Hyperparameters: `zoo_configs/`.",
+            "",
+            markdown_table(header, table_rows),
+            "",
+        ]
+    )
+    with open(os.path.join(args.out, "learning.md"), "w") as file:
+        file.write(markdown)
+    print(markdown)
+    try:
+        plot(rows, os.path.join(args.out, "learning.png"))
+    except ImportError:
+        print("matplotlib not installed: no plot (pip install -e '.[plots]')")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,12 @@
+"""sb3_naf: Normalized Advantage Functions (Gu et al., ICML 2016) for Stable-Baselines3."""
+
+import os
+
+from sb3_naf.naf import NAF, CnnPolicy, MlpPolicy, MultiInputPolicy, NAFPolicy
+
+# Read version from file
+version_file = os.path.join(os.path.dirname(__file__), "version.txt")
+with open(version_file) as file_handler:
+    __version__ = file_handler.read().strip()
+
+__all__ = ["NAF", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "NAFPolicy", "__version__"]

@@ -1,0 +1,54 @@
+"""Small tensor utilities shared by the algorithms."""
+
+from collections.abc import Sequence
+
+import torch as th
+from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
+from torch import nn
+
+# Modules whose forward does not depend on `training`: when a network holds only these, switching it between
+# train and eval mode (a walk over all submodules, about 35 us for a 2x256 MLP) can be skipped.
+_MODE_FREE_TORCH_MODULES = {
+    "torch.nn.modules.linear",
+    "torch.nn.modules.conv",
+    "torch.nn.modules.container",
+    "torch.nn.modules.flatten",
+    "torch.nn.modules.activation",
+}
+_MODE_FREE_SB3_MODULES = (FlattenExtractor, NatureCNN, CombinedExtractor)
+
+
+def mode_matters(module: nn.Module, mode_free: tuple[type[nn.Module], ...] = ()) -> bool:
+    """
+    Whether ``module`` behaves differently in train and eval mode (batch norm, dropout, or anything unknown).
+
+    :param module: a network
+    :param mode_free: further classes known to ignore ``training`` in their own forward (their children are checked)
+    :return: False only if every submodule is a torch linear/conv/container/flatten/activation layer, an SB3
+        features extractor class or one of ``mode_free``
+    """
+    for sub in module.modules():
+        if type(sub) in (*_MODE_FREE_SB3_MODULES, *mode_free) or type(sub).__module__ in _MODE_FREE_TORCH_MODULES:
+            continue
+        return True
+    return False
+
+
+def polyak_update_(params: Sequence[th.Tensor], target_params: Sequence[th.Tensor], tau: float) -> None:
+    """
+    In-place soft update ``target <- (1 - tau) target + tau param`` (SB3's ``polyak_update``, one fused call).
+
+    ``torch._foreach_lerp_`` updates all tensors in one call: 0.034 ms instead of 0.131 ms for SB3's
+    per-tensor loop on a 2x256 MLP (10 tensors), measured on this project's 2-core CPU machine.
+
+    :param params: source tensors
+    :param target_params: tensors updated in place (same shapes, same order)
+    :param tau: soft update coefficient in ``[0, 1]``; 1 copies
+    """
+    if len(params) == 0:
+        return
+    with th.no_grad():
+        if tau == 1.0:
+            th._foreach_copy_(list(target_params), list(params))
+        else:
+            th._foreach_lerp_(list(target_params), list(params), tau)
