@@ -31,7 +31,7 @@ from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_j
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG_DIR = os.path.join(ROOT, "zoo_configs")
-DEFAULT_STEPS = {"Pendulum-v1": 15_000, "Reacher-v5": 30_000}
+DEFAULT_STEPS = {"Pendulum-v1": 10_000, "Reacher-v5": 30_000}
 FIELDS = ["env", "algo", "seed", "timesteps", "mean_return", "std_return", "wall_seconds", "diverged"]
 
 
@@ -188,8 +188,8 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", default=["naf", "ddpg", "td3", "sac"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--timesteps", type=int, default=None, help="override the per-env budget (same for every algo)")
-    parser.add_argument("--eval-freq", type=int, default=2500)
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-freq", type=int, default=2000)
+    parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", default=RESULTS_DIR)
     args = parser.parse_args()
@@ -224,7 +224,11 @@ def main() -> None:
                     }
                 )
     summary = aggregate(rows)
+    import torch as th
+
+    th.set_num_threads(1)  # as in every worker: the metadata reports one torch thread per run
     meta = metadata("cpu")
+    meta["machine"]["workers"] = args.jobs
     configs = {algo: {env_id: load_config(algo, env_id) for env_id in args.envs} for algo in args.algos}
     write_json(
         os.path.join(args.out, "learning.json"), {"meta": meta, "settings": vars(args), "configs": configs, "summary": summary}

@@ -1,5 +1,9 @@
 """Normalized Advantage Functions (Gu, Lillicrap, Sutskever, Levine, ICML 2016), Algorithm 1."""
 
+import io
+import os
+import pathlib
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -349,6 +353,38 @@ class NAF(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the model like SB3 (a zip file, ``.zip`` appended when the path has no suffix), atomically.
+
+        The archive is built in memory and moved into place with ``os.replace``: if saving fails (an unpicklable
+        attribute, a full disk), an existing file at ``path`` is left intact instead of being truncated.
+
+        :param path: path to the file, or a file-like object (written directly)
+        :param exclude: names of parameters that should be excluded in addition to the default ones
+        :param include: names of parameters that might be excluded but should be included anyway
+        """
+        if isinstance(path, io.BufferedIOBase):
+            super().save(path, exclude=exclude, include=include)
+            return
+        target = pathlib.Path(path)
+        if target.suffix == "":
+            target = target.with_suffix(".zip")
+        archive = io.BytesIO()
+        super().save(archive, exclude=exclude, include=include)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_bytes(archive.getvalue())
+            os.replace(tmp, target)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     def _excluded_save_params(self) -> list[str]:
         return [
