@@ -25,7 +25,7 @@ class FastReplaySampler:
     def __init__(self, device: th.device | str = "cpu") -> None:
         self.device = th.device(device)
         self._buffer: ReplayBuffer | None = None
-        self._arrays: tuple[np.ndarray, ...] = ()
+        self._arrays: tuple[np.ndarray | None, ...] = ()
 
     @staticmethod
     def supports(buffer: object, vec_normalize_env: object | None) -> bool:
@@ -33,7 +33,15 @@ class FastReplaySampler:
         return type(buffer) is ReplayBuffer and vec_normalize_env is None
 
     def _views(self, buffer: ReplayBuffer) -> None:
-        arrays = (buffer.observations, buffer.next_observations, buffer.actions, buffer.rewards, buffer.dones, buffer.timeouts)
+        # `next_observations` does not exist with optimize_memory_usage=True (next obs = the following row)
+        arrays = (
+            buffer.observations,
+            getattr(buffer, "next_observations", None),
+            buffer.actions,
+            buffer.rewards,
+            buffer.dones,
+            buffer.timeouts,
+        )
         # Rebuild when the buffer or one of its arrays was replaced (e.g. `load_replay_buffer`).
         if self._buffer is buffer and all(a is b for a, b in zip(arrays, self._arrays, strict=True)):
             return

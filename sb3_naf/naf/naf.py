@@ -9,6 +9,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
@@ -127,6 +128,10 @@ class NAF(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        # Check the action space before SB3's own (bare) assertions run in BaseAlgorithm.__init__.
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            self._check_action_space(env.action_space)
         super().__init__(
             policy,
             env,
