@@ -8,6 +8,8 @@ STAMP := $(VENV)/.sb3_naf-installed
 # CPU wheel of PyTorch first (an unpinned `torch` would pull a multi-GB CUDA build), then the package.
 TORCH_SPEC ?= torch==2.13.0
 EXTRAS ?= tests,robotics,plots
+# e.g. make demo DEMO_ARGS="--timesteps 5000"
+DEMO_ARGS ?=
 export MUJOCO_GL ?= egl
 
 .PHONY: install demo test test-expensive lint format type benchmarks clean
@@ -22,7 +24,7 @@ $(STAMP): setup.cfg pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m sb3_naf.demo
+	$(PY) -m sb3_naf.demo $(DEMO_ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest tests -q --durations=10

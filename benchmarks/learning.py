@@ -30,19 +30,27 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CONFIG_DIR = os.path.join(ROOT, "zoo_configs")
+CONFIG_DIRS = (os.path.join(ROOT, "zoo_configs"), os.path.join(ROOT, "benchmarks", "configs"))
+ALGO_ORDER = ("naf", "naf_shared", "ddpg", "td3", "sac")
 DEFAULT_STEPS = {"Pendulum-v1": 10_000, "Reacher-v5": 30_000}
 FIELDS = ["env", "algo", "seed", "timesteps", "mean_return", "std_return", "wall_seconds", "diverged"]
 
 
 def load_config(algo: str, env_id: str) -> dict[str, Any]:
-    """Hyperparameters of ``algo`` on ``env_id`` from ``zoo_configs/<algo>.yml`` (rl-zoo format)."""
+    """
+    Hyperparameters of ``algo`` on ``env_id`` from ``zoo_configs/<algo>.yml`` (rl-zoo format), or for
+    benchmark-only variants such as ``naf_shared`` from ``benchmarks/configs/<algo>.yml``.
+    """
     import yaml
 
-    with open(os.path.join(CONFIG_DIR, f"{algo}.yml")) as file:
+    paths = [os.path.join(folder, f"{algo}.yml") for folder in CONFIG_DIRS]
+    path = next((p for p in paths if os.path.exists(p)), None)
+    if path is None:
+        raise FileNotFoundError(f"no hyperparameter file for {algo}: looked for {paths}")
+    with open(path) as file:
         configs = yaml.safe_load(file)
     if env_id not in configs:
-        raise KeyError(f"zoo_configs/{algo}.yml has no entry for {env_id}")
+        raise KeyError(f"{path} has no entry for {env_id}")
     return dict(configs[env_id])
 
 
@@ -69,7 +77,8 @@ def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
         config["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
     elif noise_type is not None:
         raise ValueError(f"unknown noise_type {noise_type}")
-    return classes[algo](policy, env, seed=seed, verbose=0, **config), n_timesteps
+    # A variant "<algo>_<name>" (e.g. naf_shared) is the algorithm <algo> with other hyperparameters.
+    return classes[algo.split("_")[0]](policy, env, seed=seed, verbose=0, **config), n_timesteps
 
 
 def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, eval_episodes: int, run_dir: str) -> str:
@@ -120,7 +129,7 @@ def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (env, algo): final and best evaluation return, mean and std over seeds."""
     summary = []
     for env_id in sorted({r["env"] for r in rows}):
-        for algo in [a for a in ("naf", "ddpg", "td3", "sac") if any(r["algo"] == a and r["env"] == env_id for r in rows)]:
+        for algo in [a for a in ALGO_ORDER if any(r["algo"] == a and r["env"] == env_id for r in rows)]:
             runs = [r for r in rows if r["env"] == env_id and r["algo"] == algo]
             seeds = sorted({r["seed"] for r in runs})
             finals, bests, speeds, diverged = [], [], [], 0
@@ -157,7 +166,7 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], envs, strict=True):
-        for algo in ("naf", "ddpg", "td3", "sac"):
+        for algo in ALGO_ORDER:
             runs = [r for r in rows if r["env"] == env_id and r["algo"] == algo]
             if not runs:
                 continue
@@ -172,7 +181,7 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
                 ]
             )
             mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
-            ax.plot(steps, mean, label=algo.upper())
+            ax.plot(steps, mean, label=algo.upper().replace("_", " "))
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set_title(env_id)
         ax.set_xlabel("env steps")
