@@ -6,7 +6,7 @@ step (``train_freq=1, gradient_steps=1``), Gaussian noise 0.1, one torch thread 
 The algorithms are timed in alternating chunks (rotating order) so that machine noise hits all of them alike;
 the headline is the ratio of their total times.
 
-``--components`` also times the parts NAF replaces (replay sampling, Adam step, Polyak update) against the SB3
+``--components`` also times the parts NAF replaces (Adam step, Polyak update) against the SB3
 versions, which are the figures cited in the code comments.
 
     python benchmarks/throughput.py                       # CPU, writes benchmarks/results/throughput_cpu.*
@@ -69,14 +69,10 @@ def components(model: NAF, repeats: int = 300) -> list[dict[str, Any]]:
     """Time NAF's replacements against the SB3 parts they replace, on the trained model's own data."""
     from stable_baselines3.common.utils import polyak_update
 
-    from sb3_naf.common.buffers import FastReplaySampler
     from sb3_naf.common.utils import polyak_update_
 
-    buffer = model.replay_buffer
-    sampler = FastReplaySampler(model.device)
     params, target = list(model.naf_net.parameters()), list(model.naf_net_target.parameters())
     rows = [
-        ("replay sampling, batch 256", lambda: buffer.sample(256), lambda: sampler.sample(buffer, 256)),  # type: ignore
         ("Polyak update", lambda: polyak_update(params, target, 0.005), lambda: polyak_update_(params, target, 0.005)),
     ]
     for p in params:
@@ -93,6 +89,35 @@ def components(model: NAF, repeats: int = 300) -> list[dict[str, Any]]:
     return results
 
 
+GEMM_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::matmul")
+
+
+def gemm_profile(model: BaseAlgorithm, steps: int) -> dict[str, float]:
+    """
+    Per env step: wall time under the torch profiler, time inside matrix products (GEMMs) and their count.
+
+    Shows how much of a step is the network arithmetic itself, which no overhead removal can take away.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        start = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        wall = time.perf_counter() - start
+    gemm_us, gemm_calls, total_us = 0.0, 0, 0.0
+    for event in prof.key_averages():
+        total_us += event.self_cpu_time_total
+        if event.key in GEMM_OPS:
+            gemm_us += event.self_cpu_time_total
+            gemm_calls += event.count
+    return {
+        "ms_per_step_profiled": 1e3 * wall / steps,
+        "torch_ops_ms_per_step": total_us / 1e3 / steps,
+        "gemm_ms_per_step": gemm_us / 1e3 / steps,
+        "gemm_calls_per_step": gemm_calls / steps,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Reacher-v5")
@@ -104,6 +129,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=6, help="chunks per algorithm")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--components", action="store_true", help="also time the replaced components")
+    parser.add_argument("--profile", action="store_true", help="also profile where each step's time goes (GEMM share)")
     parser.add_argument("--out", default=RESULTS_DIR)
     args = parser.parse_args()
 
@@ -144,6 +170,9 @@ def main() -> None:
     if args.components and "naf" in models:
         result["components"] = components(models["naf"])  # type: ignore[arg-type]
 
+    if args.profile:
+        result["profile"] = {name: gemm_profile(model, 300) for name, model in models.items()}
+
     tag = f"throughput_{args.device.split(':')[0]}"
     os.makedirs(args.out, exist_ok=True)
     write_json(os.path.join(args.out, f"{tag}.json"), result)
@@ -165,6 +194,23 @@ def main() -> None:
             "Components (median ms per call):",
             "",
             markdown_table(["component", "SB3", "sb3_naf", "speed-up"], comp_rows),
+        ]
+    if "profile" in result:
+        prof_rows = [
+            [
+                name,
+                f"{p['ms_per_step_profiled']:.2f}",
+                f"{p['gemm_ms_per_step']:.2f}",
+                f"{100 * p['gemm_ms_per_step'] / p['ms_per_step_profiled']:.0f}%",
+                f"{p['gemm_calls_per_step']:.0f}",
+            ]
+            for name, p in result["profile"].items()
+        ]
+        parts += [
+            "",
+            "Where a step's time goes (torch profiler, 300 steps each):",
+            "",
+            markdown_table(["algorithm", "ms / step (profiled)", "GEMM ms / step", "GEMM share", "GEMMs / step"], prof_rows),
         ]
     markdown = "\n".join(parts) + "\n"
     with open(os.path.join(args.out, f"{tag}.md"), "w") as file:

@@ -346,7 +346,7 @@ def test_train_loss_matches_reference(loss, randomize_params, monkeypatch):
         model.policy.naf_net.head.bias[1:3] += th.tensor([3.5, -3.5])
     online, target = copy.deepcopy(model.policy.naf_net), copy.deepcopy(model.policy.naf_net_target)
     sampled = []
-    sampler = model._fast_sampler
+    sampler = model.replay_buffer
     original_sample = sampler.sample
 
     def recording_sample(*args, **kwargs):

@@ -20,7 +20,6 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import get_parameters_by_name
 from torch.nn import functional as F
 
-from sb3_naf.common.buffers import FastReplaySampler
 from sb3_naf.common.naf_math import advantage, mu_saturation_penalty, td_target
 from sb3_naf.common.utils import polyak_update_
 from sb3_naf.naf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, NAFNetwork, NAFPolicy
@@ -211,7 +210,6 @@ class NAF(OffPolicyAlgorithm):
         self.batch_norm_stats_target = get_parameters_by_name(self.naf_net_target, ["running_"])
         self._params = list(self.naf_net.parameters())
         self._target_params = list(self.naf_net_target.parameters())
-        self._fast_sampler = FastReplaySampler(self.device)
 
     def _create_aliases(self) -> None:
         self.naf_net = self.policy.naf_net
@@ -272,14 +270,10 @@ class NAF(OffPolicyAlgorithm):
         optimizer = self.policy.optimizer
         self._update_learning_rate(optimizer)
         params, target_params = self._params, self._target_params
-        fast_sampler = self._fast_sampler if FastReplaySampler.supports(self.replay_buffer, self._vec_normalize_env) else None
 
         losses = th.zeros((), device=self.device)
         for _ in range(gradient_steps):
-            if fast_sampler is not None:
-                replay_data = fast_sampler.sample(self.replay_buffer, batch_size)  # type: ignore[arg-type]
-            else:
-                replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # n-step buffers return gamma ** k per sample (k < n when the episode ended early)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
@@ -400,7 +394,6 @@ class NAF(OffPolicyAlgorithm):
             "batch_norm_stats_target",
             "_params",
             "_target_params",
-            "_fast_sampler",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
