@@ -2,6 +2,7 @@
 
 import os
 
+from sb3_naf.common.noise import PrecisionOUNoise
 from sb3_naf.naf import NAF, CnnPolicy, MlpPolicy, MultiInputPolicy, NAFPolicy
 
 # Read version from file
@@ -9,4 +10,4 @@ version_file = os.path.join(os.path.dirname(__file__), "version.txt")
 with open(version_file) as file_handler:
     __version__ = file_handler.read().strip()
 
-__all__ = ["NAF", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "NAFPolicy", "__version__"]
+__all__ = ["NAF", "CnnPolicy", "MlpPolicy", "MultiInputPolicy", "NAFPolicy", "PrecisionOUNoise", "__version__"]

@@ -49,7 +49,15 @@ class ActionRecorder(gym.Wrapper):
 def test_public_api():
     import sb3_naf
 
-    assert set(sb3_naf.__all__) == {"NAF", "NAFPolicy", "MlpPolicy", "CnnPolicy", "MultiInputPolicy", "__version__"}
+    assert set(sb3_naf.__all__) == {
+        "NAF",
+        "NAFPolicy",
+        "MlpPolicy",
+        "CnnPolicy",
+        "MultiInputPolicy",
+        "PrecisionOUNoise",
+        "__version__",
+    }
     assert isinstance(__version__, str) and __version__[0].isdigit()
     assert issubclass(CnnPolicy, NAFPolicy) and issubclass(MultiInputPolicy, NAFPolicy) and MlpPolicy is NAFPolicy
     assert NAF.policy_aliases == {"MlpPolicy": MlpPolicy, "CnnPolicy": CnnPolicy, "MultiInputPolicy": MultiInputPolicy}

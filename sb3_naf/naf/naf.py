@@ -21,6 +21,7 @@ from stable_baselines3.common.utils import get_parameters_by_name
 from torch.nn import functional as F
 
 from sb3_naf.common.naf_math import advantage, mu_saturation_penalty, td_target
+from sb3_naf.common.noise import PrecisionOUNoise
 from sb3_naf.common.utils import polyak_update_
 from sb3_naf.naf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, NAFNetwork, NAFPolicy
 
@@ -227,7 +228,37 @@ class NAF(OffPolicyAlgorithm):
         assert self.env is not None, "You must set the environment before calling learn()"
         if isinstance(self.action_noise, VectorizedActionNoise) and self.action_noise.n_envs != self.env.num_envs:
             self.action_noise = VectorizedActionNoise(self.action_noise.base_noise, self.env.num_envs)
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self._seed_precision_noises()
+        return result
+
+    @staticmethod
+    def _precision_noises(action_noise: ActionNoise | None) -> list[PrecisionOUNoise]:
+        """The per-env PrecisionOUNoise objects of ``action_noise`` (empty for any other noise)."""
+        if isinstance(action_noise, PrecisionOUNoise):
+            return [action_noise]
+        if isinstance(action_noise, VectorizedActionNoise):
+            noises = action_noise.noises
+            if noises and all(isinstance(noise, PrecisionOUNoise) for noise in noises):
+                return noises  # type: ignore[return-value]
+        return []
+
+    def _seed_precision_noises(self) -> None:
+        """
+        Give each env's PrecisionOUNoise its own generator, derived from the model's seed.
+
+        SB3's VectorizedActionNoise deep-copies one noise per env, generator state included: unseeded, every env
+        would draw the same noise. Re-seeds only when the noise objects changed (first learn, re-wrap after a
+        load with another number of envs), keyed by the seed, the step count and the env index.
+        """
+        noises = self._precision_noises(self.action_noise)
+        ids = [id(noise) for noise in noises]
+        if ids == getattr(self, "_seeded_noise_ids", None):
+            return
+        for env_idx, noise in enumerate(noises):
+            entropy = None if self.seed is None else [self.seed, self.num_timesteps, env_idx]
+            noise.seed(np.random.SeedSequence(entropy).generate_state(1)[0])  # type: ignore[arg-type]
+        self._seeded_noise_ids = ids
 
     def _sample_action(
         self,
@@ -250,12 +281,34 @@ class NAF(OffPolicyAlgorithm):
         assert self._last_obs is not None, "self._last_obs was not set"
         self.policy.set_training_mode(False)
         obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
+        action_shape = tuple(self.action_space.shape)  # type: ignore[arg-type]
+        precision_noises = self._precision_noises(action_noise)
         with th.no_grad():
-            action_shape = tuple(self.action_space.shape)  # type: ignore[arg-type]
-            scaled_action = self.naf_net.mu(obs_tensor).cpu().numpy().reshape((-1, *action_shape))
+            if any(noise.precision_active for noise in precision_noises):
+                # NAF-P (appendix 1.2): mu and L of every env's current observation in one batched forward pass
+                out = self.naf_net(obs_tensor)
+                mu, chol = out.mu, out.chol.cpu().numpy()
+                if len(chol) != len(precision_noises):
+                    raise ValueError(f"{len(precision_noises)} PrecisionOUNoise objects for {len(chol)} envs")
+                for noise, env_chol in zip(precision_noises, chol, strict=True):
+                    noise.set_precision(cholesky=env_chol)
+            else:
+                mu = self.naf_net.mu(obs_tensor)
+            scaled_action = mu.cpu().numpy().reshape((-1, *action_shape))
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        if precision_noises:
+            self._log_exploration(precision_noises)
         return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _log_exploration(self, noises: list[PrecisionOUNoise]) -> None:
+        """``exploration/*`` diagnostics of NAF-P noise, averaged over envs (written at the next log dump)."""
+        scales = [noise.scale for noise in noises if noise.scale is not None]
+        self.logger.record("exploration/noise_std", float(np.mean([noise.last_innovation_std for noise in noises])))
+        self.logger.record("exploration/precision_active", float(np.mean([noise.precision_used for noise in noises])))
+        self.logger.record("exploration/fallbacks", int(sum(noise.n_fallbacks for noise in noises)))
+        if scales:
+            self.logger.record("exploration/scale", float(np.mean(scales)))
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """
@@ -394,6 +447,7 @@ class NAF(OffPolicyAlgorithm):
             "batch_norm_stats_target",
             "_params",
             "_target_params",
+            "_seeded_noise_ids",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
