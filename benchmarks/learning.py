@@ -8,7 +8,7 @@ evaluated every ``--eval-freq`` env steps with deterministic actions on a separa
 
 Runs execute in ``--jobs`` worker processes (one torch thread each) and write one CSV per run under
 ``<out>/learning_runs/``, so an interrupted benchmark resumes where it stopped. The aggregate goes to
-``learning.csv``, ``learning.json``, ``learning.png`` and ``learning.md``.
+``learning.csv``, ``learning.json``, ``learning.png`` and ``learning.md`` (``--tag`` changes the prefix).
 
     python benchmarks/learning.py                               # Pendulum-v1 + Reacher-v5, 3 seeds, 4 algos
     python benchmarks/learning.py --envs Pendulum-v1 --seeds 0 --timesteps 3000 --out /tmp/bench   # smoke run
@@ -60,7 +60,7 @@ def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
     from stable_baselines3 import DDPG, SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-    from sb3_naf import NAF
+    from sb3_naf import NAF, PrecisionOUNoise
 
     classes = {"naf": NAF, "ddpg": DDPG, "td3": TD3, "sac": SAC}
     config = load_config(algo, env_id)
@@ -75,6 +75,10 @@ def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
         config["action_noise"] = NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
     elif noise_type == "ornstein-uhlenbeck":
         config["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    elif noise_type == "precision-ou":  # NAF-P (sb3_naf.PrecisionOUNoise), not an rl-zoo noise type
+        config["action_noise"] = PrecisionOUNoise(
+            n_actions, sigma=noise_std, precision_start=config.pop("noise_precision_start", 0)
+        )
     elif noise_type is not None:
         raise ValueError(f"unknown noise_type {noise_type}")
     # A variant "<algo>_<name>" (e.g. naf_shared) is the algorithm <algo> with other hyperparameters.
@@ -125,11 +129,17 @@ def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, e
     return path
 
 
+def ordered_algos(rows: list[dict[str, Any]]) -> list[str]:
+    """Algorithms of ``rows``: the usual ones first, in ALGO_ORDER, then variants in order of appearance."""
+    seen = list(dict.fromkeys(r["algo"] for r in rows))
+    return [a for a in ALGO_ORDER if a in seen] + [a for a in seen if a not in ALGO_ORDER]
+
+
 def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (env, algo): final and best evaluation return, mean and std over seeds."""
     summary = []
     for env_id in sorted({r["env"] for r in rows}):
-        for algo in [a for a in ALGO_ORDER if any(r["algo"] == a and r["env"] == env_id for r in rows)]:
+        for algo in [a for a in ordered_algos(rows) if any(r["algo"] == a and r["env"] == env_id for r in rows)]:
             runs = [r for r in rows if r["env"] == env_id and r["algo"] == algo]
             seeds = sorted({r["seed"] for r in runs})
             finals, bests, speeds, diverged = [], [], [], 0
@@ -166,7 +176,7 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], envs, strict=True):
-        for algo in ALGO_ORDER:
+        for algo in ordered_algos(rows):
             runs = [r for r in rows if r["env"] == env_id and r["algo"] == algo]
             if not runs:
                 continue
@@ -191,8 +201,8 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
     fig.savefig(path, dpi=120)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: str = "learning") -> None:
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Reacher-v5"])
     parser.add_argument("--algos", nargs="+", default=["naf", "ddpg", "td3", "sac"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -201,9 +211,10 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", default=RESULTS_DIR)
-    args = parser.parse_args()
+    parser.add_argument("--tag", default=tag, help="prefix of the result files (<tag>.csv, <tag>_runs/, ...)")
+    args = parser.parse_args(argv)
 
-    run_dir = os.path.join(args.out, "learning_runs")
+    run_dir = os.path.join(args.out, f"{args.tag}_runs")
     os.makedirs(run_dir, exist_ok=True)
     jobs = [
         (env_id, algo, seed, args.timesteps or DEFAULT_STEPS.get(env_id, 30_000), args.eval_freq, args.eval_episodes, run_dir)
@@ -240,9 +251,10 @@ def main() -> None:
     meta["machine"]["workers"] = args.jobs
     configs = {algo: {env_id: load_config(algo, env_id) for env_id in args.envs} for algo in args.algos}
     write_json(
-        os.path.join(args.out, "learning.json"), {"meta": meta, "settings": vars(args), "configs": configs, "summary": summary}
+        os.path.join(args.out, f"{args.tag}.json"),
+        {"meta": meta, "settings": vars(args), "configs": configs, "summary": summary},
     )
-    with open(os.path.join(args.out, "learning.csv"), "w", newline="") as file:
+    with open(os.path.join(args.out, f"{args.tag}.csv"), "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=FIELDS)
         writer.writeheader()
         writer.writerows(rows)
@@ -265,22 +277,23 @@ def main() -> None:
     header = ["env", "algo", "seeds", "env steps", "final return", "best return", "final ≥ DDPG", "steps/s", "diverged"]
     markdown = "\n".join(
         [
-            "# Learning: NAF vs DDPG, TD3, SAC",
+            f"# {args.tag}: " + ", ".join(a.upper().replace("_", " ") for a in ordered_algos(rows)),
             "",
             meta_markdown(meta),
             "",
             f"Deterministic evaluation every {args.eval_freq} steps, {args.eval_episodes} episodes; mean ± std over seeds "
-            "of the last evaluation (final) and of each seed's best evaluation (best). Hyperparameters: `zoo_configs/`.",
+            "of the last evaluation (final) and of each seed's best evaluation (best). "
+            "Hyperparameters: `zoo_configs/`, `benchmarks/configs/`.",
             "",
             markdown_table(header, table_rows),
             "",
         ]
     )
-    with open(os.path.join(args.out, "learning.md"), "w") as file:
+    with open(os.path.join(args.out, f"{args.tag}.md"), "w") as file:
         file.write(markdown)
     print(markdown)
     try:
-        plot(rows, os.path.join(args.out, "learning.png"))
+        plot(rows, os.path.join(args.out, f"{args.tag}.png"))
     except ImportError:
         print("matplotlib not installed: no plot (pip install -e '.[plots]')")
 

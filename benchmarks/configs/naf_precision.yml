@@ -1,0 +1,20 @@
+# Benchmark-only variant for benchmarks/exploration.py: zoo_configs/naf.yml with noise_type precision-ou, sigma 0.3
+# (the paper's exploration size in its true-model runs).
+Reacher-v5:
+  n_timesteps: 30000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'precision-ou'
+  noise_std: 0.3
+  noise_precision_start: 5000
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+Swimmer-v5:
+  n_timesteps: 30000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'precision-ou'
+  noise_std: 0.3
+  noise_precision_start: 5000
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
