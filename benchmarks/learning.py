@@ -174,6 +174,8 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
     import matplotlib.pyplot as plt
 
     envs = sorted({r["env"] for r in rows})
+    if not envs:
+        return
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
     for ax, env_id in zip(axes[0], envs, strict=True):
         for algo in ordered_algos(rows):
@@ -211,6 +213,7 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", default=RESULTS_DIR)
+    parser.add_argument("--aggregate-only", action="store_true", help="only tabulate the runs already in <out>/<tag>_runs")
     parser.add_argument("--tag", default=tag, help="prefix of the result files (<tag>.csv, <tag>_runs/, ...)")
     args = parser.parse_args(argv)
 
@@ -222,10 +225,18 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
         for seed in args.seeds
         for algo in args.algos
     ]
-    # Longest runs first, so the two workers finish together.
-    jobs.sort(key=lambda job: -job[3])
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
-        paths = list(pool.map(run_one, *zip(*jobs, strict=True)))
+    if args.aggregate_only:
+        # Tables and plots from the runs already written; the missing ones are listed, not run.
+        paths = [os.path.join(run_dir, f"{env_id}_{algo}_seed{seed}.csv") for env_id, algo, seed, *_ in jobs]
+        missing = [p for p in paths if not os.path.exists(p)]
+        if missing:
+            print("not run (yet):", ", ".join(os.path.basename(p) for p in missing))
+        paths = [p for p in paths if os.path.exists(p)]
+    else:
+        # Longest runs first, so the two workers finish together.
+        jobs.sort(key=lambda job: -job[3])
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+            paths = list(pool.map(run_one, *zip(*jobs, strict=True)))
 
     rows: list[dict[str, Any]] = []
     for path in paths:
