@@ -43,8 +43,6 @@ def main(argv: list[str] | None = None) -> float:
         env,
         gradient_steps=args.gradient_steps,
         action_noise=NormalActionNoise(np.zeros(n_actions), args.noise_std * np.ones(n_actions)),
-        # Separate V / mu / L towers, as in zoo_configs/naf.yml (more stable than the shared trunk on Reacher-v5)
-        policy_kwargs=dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200])),
         seed=args.seed,
         verbose=0,
     )

@@ -372,3 +372,13 @@ def test_custom_extractor_train_eval_mode(pendulum_env, small_kwargs):
     with th.no_grad():
         noisy = [model.policy.naf_net.mu(th.as_tensor(obs)) for _ in range(2)]
     assert not th.equal(*noisy)  # dropout is active in training mode
+
+
+def test_default_architecture_is_three_towers_of_200():
+    model = NAF("MlpPolicy", "Pendulum-v1", learning_starts=10)
+    assert model.policy.net_arch == {"v": [200, 200], "mu": [200, 200], "l": [200, 200]}
+    net = model.policy.naf_net
+    assert not net.shared
+    widths = [m.out_features for m in net.v_tower if isinstance(m, th.nn.Linear)]
+    assert widths == [200, 200]
+    assert all(isinstance(m, (th.nn.Linear, th.nn.ReLU)) for tower in (net.v_tower, net.mu_tower, net.l_tower) for m in tower)

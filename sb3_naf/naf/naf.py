@@ -79,7 +79,8 @@ class NAF(OffPolicyAlgorithm):
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation, see
-        :class:`sb3_naf.NAFPolicy` (``net_arch`` [paper: 2 x 200 ReLU, shared], ``batch_norm`` [paper: tuned
+        :class:`sb3_naf.NAFPolicy` (``net_arch`` [paper: 2 x 200 ReLU; sb3_naf: one such tower each for V, mu
+        and L, more stable than a shared trunk on Reacher-v5], ``batch_norm`` [paper: tuned
         per task; off by default], ``activation_fn``, ``features_extractor_class``, ``optimizer_class``, ...)
     :param verbose: verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
         debug messages

@@ -240,8 +240,11 @@ class NAFPolicy(BasePolicy):
     :param action_space: Box action space
     :param lr_schedule: learning rate schedule
     :param net_arch: hidden sizes, a list for one trunk shared by V, mu and L, or a dict
-        ``{"v": [...], "mu": [...], "l": [...]}`` for separate towers. Default ``[200, 200]`` (the paper's
-        "two layers of 200 rectified linear units"; with ``CnnPolicy`` these layers follow the CNN features)
+        ``{"v": [...], "mu": [...], "l": [...]}`` for separate towers. Default: three towers of
+        ``[200, 200]`` (the paper's "two layers of 200 rectified linear units" for each of V, mu and L; with
+        ``CnnPolicy`` they follow the CNN features). The shared ``[200, 200]`` trunk is cheaper but collapsed
+        on Reacher-v5 (evaluation return about -5 falling to below -50 between 28k and 30k steps, 2 of 3 seeds,
+        ``benchmarks/learning.py --algos naf_shared``) where the towers did not.
     :param activation_fn: activation function (default ReLU, as in the paper)
     :param batch_norm: batch normalisation on the features and hidden layers; the running statistics are
         copied into the target network after each update
@@ -286,7 +289,7 @@ class NAFPolicy(BasePolicy):
             squash_output=True,
         )
         if net_arch is None:
-            net_arch = [200, 200]
+            net_arch = {key: [200, 200] for key in TOWER_KEYS}
         self.net_arch = self._check_net_arch(net_arch)
         self.activation_fn = activation_fn
         self.batch_norm = batch_norm
