@@ -156,7 +156,7 @@ class NAF(OffPolicyAlgorithm):
             device=device,
             seed=seed,
             sde_support=False,
-            # The action space is checked in `_setup_model` with a message that says what to use instead.
+            # Checked above and in `_setup_model` (also run by `load`), with messages that say what to use instead.
             supported_action_spaces=None,
             support_multi_env=True,
         )
