@@ -2,9 +2,9 @@
 # entry point exists; benchmarks/learning.py reads this file directly).
 # One gradient step per env step, the same work per step as SB3's DDPG/TD3/SAC defaults in the benchmarks
 # (the paper used I = 5 for NAF and DDPG alike; NAF's own default is 5).
-# Separate V / mu / L towers of 2 x 200 ReLU: on Reacher-v5 (seed 0, 30k steps) the shared 2 x 200 trunk
-# collapsed once P's log-determinant dropped (-5.6 -> -59.8 evaluation return between 25k and 30k steps),
-# the towers did not (-4.7, -3.7, -4.7 at 20k / 25k / 30k).
+# Separate V / mu / L towers of 2 x 200 ReLU (NAF's default net_arch): on Reacher-v5 the shared 2 x 200 trunk
+# collapsed in 1 of 3 seeds of benchmarks/learning.py (seed 0: -5.8 at 28k steps, -53.6 at 30k, after the loss
+# jumped and log det P fell), the towers in none (benchmarks/results/learning.md).
 Pendulum-v1:
   n_timesteps: 10000
   policy: 'MlpPolicy'

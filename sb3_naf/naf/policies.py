@@ -242,9 +242,9 @@ class NAFPolicy(BasePolicy):
     :param net_arch: hidden sizes, a list for one trunk shared by V, mu and L, or a dict
         ``{"v": [...], "mu": [...], "l": [...]}`` for separate towers. Default: three towers of
         ``[200, 200]`` (the paper's "two layers of 200 rectified linear units" for each of V, mu and L; with
-        ``CnnPolicy`` they follow the CNN features). The shared ``[200, 200]`` trunk is cheaper but collapsed
-        on Reacher-v5 (evaluation return about -5 falling to below -50 between 28k and 30k steps, 2 of 3 seeds,
-        ``benchmarks/learning.py --algos naf_shared``) where the towers did not.
+        ``CnnPolicy`` they follow the CNN features). The shared ``[200, 200]`` trunk is a third of the compute
+        but collapsed on Reacher-v5 in 1 of 3 seeds (evaluation return -5.8 at 28k steps, -53.6 at 30k;
+        ``benchmarks/learning.py --algos naf_shared``, results in ``benchmarks/results/learning.md``).
     :param activation_fn: activation function (default ReLU, as in the paper)
     :param batch_norm: batch normalisation on the features and hidden layers; the running statistics are
         copied into the target network after each update
