@@ -159,7 +159,7 @@ class PrecisionOUNoise(ActionNoise):
                 innovation = np.sqrt(self.scale) * (inv_chol.T @ z)
                 if np.all(np.isfinite(innovation)):
                     self.precision_used = True
-                    self.last_innovation_std = float(np.sqrt(self.scale * np.sum(inv_chol**2) / self.action_dim))
+                    self.last_innovation_std = float(np.sqrt(self.scale * mean_variance))  # sqrt(tr(c P^-1) / n)
                     return innovation
             self.n_fallbacks += 1
             if self.n_fallbacks in (1, 10, 100, 1000):
