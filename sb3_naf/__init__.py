@@ -2,6 +2,7 @@
 
 import os
 
+from sb3_naf import envs  # noqa: F401  (registers the sb3_naf/ Gymnasium envs)
 from sb3_naf.common.noise import PrecisionOUNoise
 from sb3_naf.naf import NAF, CnnPolicy, MlpPolicy, MultiInputPolicy, NAFPolicy
 

@@ -1,0 +1,48 @@
+"""
+The paper's task domains (appendix Table 1) as Gymnasium MuJoCo environments, registered under ``sb3_naf/`` when
+``sb3_naf`` is imported (also through rl-zoo's ``--gym-packages sb3_naf``).
+
+The paper's Cheetah and Walker2d are Gymnasium's ``HalfCheetah-v5`` and ``Walker2d-v5`` (see :data:`PAPER_DOMAINS`).
+"""
+
+import gymnasium as gym
+
+from sb3_naf.envs.base import STATE_SPEC, NAFMujocoEnv
+
+#: env id -> (entry point, horizon in env steps)
+ENV_SPECS: dict[str, tuple[str, int]] = {
+    "sb3_naf/CartpoleSwingup-v0": ("sb3_naf.envs.cartpole_swingup:CartpoleSwingupEnv", 200),
+    "sb3_naf/Reacher3-v0": ("sb3_naf.envs.reacher3:Reacher3Env", 100),
+    "sb3_naf/Peg-v0": ("sb3_naf.envs.peg:PegEnv", 100),
+    "sb3_naf/Gripper-v0": ("sb3_naf.envs.gripper:GripperEnv", 200),
+    "sb3_naf/GripperM-v0": ("sb3_naf.envs.gripper:GripperMEnv", 200),
+    "sb3_naf/Canada2d-v0": ("sb3_naf.envs.canada2d:Canada2dEnv", 100),
+    "sb3_naf/Swimmer6-v0": ("sb3_naf.envs.swimmer6:Swimmer6Env", 300),
+    "sb3_naf/AntTarget-v0": ("sb3_naf.envs.ant_target:AntTargetEnv", 500),
+}
+
+#: the paper's domain name -> Gymnasium env id
+PAPER_DOMAINS: dict[str, str] = {
+    "Cartpole": "sb3_naf/CartpoleSwingup-v0",
+    "Reacher": "sb3_naf/Reacher3-v0",
+    "Peg": "sb3_naf/Peg-v0",
+    "Gripper": "sb3_naf/Gripper-v0",
+    "GripperM": "sb3_naf/GripperM-v0",
+    "Canada2d": "sb3_naf/Canada2d-v0",
+    "Cheetah": "HalfCheetah-v5",
+    "Swimmer6": "sb3_naf/Swimmer6-v0",
+    "Ant": "sb3_naf/AntTarget-v0",
+    "Walker2d": "Walker2d-v5",
+}
+
+
+def register_envs() -> None:
+    """Register the ``sb3_naf/`` envs with Gymnasium (idempotent)."""
+    for env_id, (entry_point, horizon) in ENV_SPECS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=horizon)
+
+
+register_envs()
+
+__all__ = ["ENV_SPECS", "PAPER_DOMAINS", "STATE_SPEC", "NAFMujocoEnv", "register_envs"]
