@@ -1,5 +1,11 @@
 """Shared settings and fixtures of the sb3_naf test suite."""
 
+import os
+
+# Headless rendering: EGL works on CPU machines, osmesa does not, and MuJoCo's default (GLFW) aborts the process
+# without a display instead of raising. Set before anything imports mujoco's renderer.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 import gymnasium as gym
 import numpy as np
 import pytest

@@ -45,11 +45,12 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
     :param kwargs: passed on to the subclass's ``__init__`` (task parameters), kept for pickling
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array"]}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array", "depth_array"]}
+    action_space: spaces.Box
     #: file name of the MJCF model in ``sb3_naf/envs/assets/``
     xml_file: ClassVar[str] = ""
     #: MuJoCo steps per env step
-    frame_skip: ClassVar[int] = 1
+    frame_skip: int = 1
     #: free-camera settings for rendering (see ``MujocoRenderer``)
     default_camera_config: ClassVar[dict[str, Any]] = {}
 
@@ -200,7 +201,7 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
     def _get_obs(self) -> np.ndarray:
         return self.observation_from_state(self.get_sim_state()[None])[0]
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
         action = self.check_action(action)
         state = self.get_sim_state()
         self.do_simulation(action, self.frame_skip)

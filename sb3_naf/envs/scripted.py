@@ -5,9 +5,9 @@ task is solvable, as a reference next to random actions (``benchmarks/domains.py
 
 from typing import Any
 
+import gymnasium as gym
 import mujoco
 import numpy as np
-import gymnasium as gym
 
 
 class ScriptedController:
@@ -18,9 +18,10 @@ class ScriptedController:
     """
 
     def __init__(self, env: gym.Env) -> None:
-        self.env: Any = env.unwrapped
-        self.model: mujoco.MjModel = self.env.model
-        self.data: mujoco.MjData = self.env.data
+        unwrapped: Any = env.unwrapped
+        self.env: Any = unwrapped
+        self.model: mujoco.MjModel = unwrapped.model
+        self.data: mujoco.MjData = unwrapped.data
 
     def reset(self) -> None:
         """Called after each ``env.reset()``."""
