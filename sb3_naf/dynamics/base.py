@@ -1,0 +1,128 @@
+"""
+The one dynamics-model interface every model-based part uses (iLQG / MPC, imagination rollouts, learned
+time-varying linear models): batched steps, a linearisation along a trajectory, and the quadratic expansion of the
+reward along it. States are in the model's own representation (for :class:`~sb3_naf.dynamics.MujocoModel` the MuJoCo
+state vector), actions in the env's units (the action-space bounds, not SB3's scaled [-1, 1]).
+"""
+
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import numpy as np
+
+
+class StepResult(NamedTuple):
+    """One batched model step."""
+
+    #: (B, state_dim)
+    next_states: np.ndarray
+    #: (B,) r(x_t, u_t, x_{t+1})
+    rewards: np.ndarray
+    #: (B,) bool
+    terminated: np.ndarray
+
+
+class RewardExpansion(NamedTuple):
+    """
+    Quadratic expansion of the per-step reward r_t(x, u) = r(x, u, f(x, u)) around (x_t, u_t), for t = 0..T-1:
+    r_t(x_t + dx, u_t + du) ~ r + rx dx + ru du + 1/2 dx^T rxx dx + 1/2 du^T ruu du + du^T rux dx.
+    """
+
+    #: (T,)
+    r: np.ndarray
+    #: (T, n), n = the model's tangent_dim
+    rx: np.ndarray
+    #: (T, m)
+    ru: np.ndarray
+    #: (T, n, n)
+    rxx: np.ndarray
+    #: (T, m, m)
+    ruu: np.ndarray
+    #: (T, m, n)
+    rux: np.ndarray
+
+
+class DynamicsModel(ABC):
+    """
+    x_{t+1} = f(x_t, u_t) with reward r(x_t, u_t, x_{t+1}) and termination flags, batched over a leading dimension.
+
+    Subclasses set :attr:`state_dim`, :attr:`action_dim`, :attr:`action_low`, :attr:`action_high` and implement
+    :meth:`step`, :meth:`linearize` and :meth:`reward_expansion`.
+
+    Jacobians and reward derivatives are taken in *tangent coordinates* of size :attr:`tangent_dim`, and deviations
+    from a nominal trajectory are :meth:`state_difference` (x - x_hat): for a vector state both are the plain
+    coordinates (the default); a MuJoCo state with free joints or quaternions differs (a quaternion has four
+    coordinates and three directions).
+    """
+
+    state_dim: int
+    #: size of a state deviation (set it to state_dim for plain vector states)
+    tangent_dim: int
+    action_dim: int
+    #: (action_dim,) action bounds in env units
+    action_low: np.ndarray
+    action_high: np.ndarray
+
+    def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """
+        Deviation of states from reference states in tangent coordinates.
+
+        :param states: (B, state_dim)
+        :param reference: (B, state_dim) or (state_dim,)
+        :return: (B, tangent_dim)
+        """
+        return states - reference
+
+    @abstractmethod
+    def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
+        """
+        :param states: (B, state_dim)
+        :param actions: (B, action_dim), env units
+        """
+
+    def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Open-loop rollouts (models with a faster batched path override this).
+
+        :param states: (B, state_dim) initial states
+        :param actions: (B, T, action_dim)
+        :return: states (B, T + 1, state_dim), rewards (B, T), terminated (B, T)
+        """
+        batch, horizon = actions.shape[:2]
+        out = np.empty((batch, horizon + 1, self.state_dim))
+        rewards = np.empty((batch, horizon))
+        terminated = np.zeros((batch, horizon), dtype=bool)
+        out[:, 0] = states
+        for t in range(horizon):
+            result = self.step(out[:, t], actions[:, t])
+            out[:, t + 1], rewards[:, t], terminated[:, t] = result
+        return out, rewards, terminated
+
+    @abstractmethod
+    def linearize(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Jacobians of the step along a trajectory: A_t = d x_{t+1} / d x_t, B_t = d x_{t+1} / d u_t.
+
+        :param states: (T, state_dim) x_0..x_{T-1}
+        :param actions: (T, action_dim)
+        :return: A (T, tangent_dim, tangent_dim), B (T, tangent_dim, action_dim)
+        """
+
+    @abstractmethod
+    def reward_expansion(self, states: np.ndarray, actions: np.ndarray) -> RewardExpansion:
+        """
+        Quadratic expansion of r_t(x, u) = r(x, u, f(x, u)) along a trajectory.
+
+        :param states: (T, state_dim)
+        :param actions: (T, action_dim)
+        """
+
+    def final_reward_expansion(self, state: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """
+        A reward on the state reached after the last action (the appendix's r_{xx,T}); none by default.
+
+        :param state: (state_dim,) x_T
+        :return: r_T, r_x (tangent_dim,), r_xx (tangent_dim, tangent_dim)
+        """
+        n = getattr(self, "tangent_dim", self.state_dim)
+        return 0.0, np.zeros(n), np.zeros((n, n))

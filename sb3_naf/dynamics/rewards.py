@@ -1,0 +1,83 @@
+"""
+Rewards and terminations of MuJoCo envs as functions of state vectors (``mjSTATE_FULLPHYSICS``, batched), exactly
+as the envs compute them, for :class:`~sb3_naf.dynamics.MujocoModel`.
+
+Signature: ``reward_fn(states, actions, next_states) -> (B,)``.
+
+One known, documented deviation: Gymnasium's Reacher-v5 reads body positions (``data.xpos``) right after ``mj_step``,
+and those are the kinematics of the last *evaluation point* of the integrator (the fourth RK4 stage of the last
+MuJoCo step), not of the state the step ends in. The state-space Reacher reward here uses the kinematics of the next
+state, the quantity the env's reward stands for; it differs from the env's value by about 1e-6 (the fingertip's
+motion within a fraction of a 0.01 s MuJoCo step). HalfCheetah-v5, Swimmer-v5 and the ``sb3_naf/`` domains read
+``qpos`` or state functions and match exactly.
+"""
+
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+
+StateRewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+TerminationFn = Callable[[np.ndarray], np.ndarray]
+
+
+def never_terminates(next_states: np.ndarray) -> np.ndarray:
+    """:return: (B,) False"""
+    return np.zeros(np.atleast_2d(next_states).shape[0], dtype=bool)
+
+
+def _body_positions(model: mujoco.MjModel, data: mujoco.MjData, states: np.ndarray, body_ids: list[int]) -> np.ndarray:
+    """:return: (B, K, 3) world positions of bodies by forward kinematics of each state's qpos (on ``data``)"""
+    qpos = states[:, 1 : 1 + model.nq]
+    out = np.empty((len(states), len(body_ids), 3))
+    for i in range(len(states)):
+        data.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(model, data)
+        out[i] = data.xpos[body_ids]
+    return out
+
+
+def state_reward_functions(env: MujocoEnv) -> tuple[StateRewardFn | None, TerminationFn]:
+    """
+    The built-in state-space reward and termination of an (unwrapped) env, or ``(None, never_terminates)`` if none
+    is known. Known: the ``sb3_naf/`` domains (their own ``reward`` / ``terminated``), Gymnasium's Reacher-v5,
+    HalfCheetah-v5 and Swimmer-v5 (with the env's reward weights).
+    """
+    from sb3_naf.envs.base import NAFMujocoEnv
+
+    if isinstance(env, NAFMujocoEnv):
+        nafenv = env
+
+        def naf_reward(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+            return nafenv.reward(states, actions, next_states)
+
+        return naf_reward, nafenv.terminated
+
+    name = type(env).__name__
+    module = type(env).__module__
+    model = env.model
+    if name == "ReacherEnv" and module.endswith("reacher_v5"):
+        data = mujoco.MjData(model)
+        bodies = [model.body("fingertip").id, model.body("target").id]
+        dist_w, ctrl_w = float(env._reward_dist_weight), float(env._reward_control_weight)  # type: ignore[attr-defined]
+
+        def reacher_reward(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+            # Reacher-v5 step(): do_simulation, then -|fingertip - target| (see the module docstring), -ctrl weight |u|^2.
+            pos = _body_positions(model, data, next_states, bodies)
+            return -dist_w * np.linalg.norm(pos[:, 0] - pos[:, 1], axis=1) - ctrl_w * np.sum(np.square(actions), axis=1)
+
+        return reacher_reward, never_terminates
+
+    if (name, module.rsplit(".", 1)[-1]) in {("HalfCheetahEnv", "half_cheetah_v5"), ("SwimmerEnv", "swimmer_v5")}:
+        forward_w, ctrl_w = float(env._forward_reward_weight), float(env._ctrl_cost_weight)  # type: ignore[attr-defined]
+        dt = float(env.dt)
+
+        def forward_reward(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+            # (qpos[0] after - qpos[0] before) / dt - ctrl_cost_weight |u|^2, as HalfCheetah-v5 / Swimmer-v5 step().
+            velocity = (next_states[:, 1] - states[:, 1]) / dt
+            return forward_w * velocity - ctrl_w * np.sum(np.square(actions), axis=1)
+
+        return forward_reward, never_terminates
+
+    return None, never_terminates
