@@ -99,11 +99,15 @@ def env_step_jacobians(env: gym.Env, model: MujocoModel, state: np.ndarray, acti
     return a_mat, b_mat
 
 
+@pytest.mark.parametrize("fd_method", ["central", "forward"])
 @pytest.mark.parametrize("env_id", ["Reacher-v5", "HalfCheetah-v5"])
-def test_jacobians_match_env_step_differences(env_id: str) -> None:
+def test_jacobians_match_env_step_differences(env_id: str, fd_method: str) -> None:
     """Reacher-v5 is RK4 (mjd_transitionFD refuses it), HalfCheetah-v5 is Euler with contacts."""
     env = gym.make(env_id)
-    model = MujocoModel(env)
+    model = MujocoModel(env, fd_method=fd_method)
+    # Forward differences: error O(eps) times the curvature, and with contacts (HalfCheetah) a one-sided difference
+    # can see a contact the centred one averages over: measured up to 0.5% of the largest entry there.
+    tol = 1e-6 if fd_method == "central" else (1e-4 if env_id == "Reacher-v5" else 1e-2)
     states, actions = visited_states(env, model, 4, seed=3)
     a_model, b_model = model.linearize(states, actions)
     assert a_model.shape == (4, model.tangent_dim, model.tangent_dim) and b_model.shape == (
@@ -114,8 +118,8 @@ def test_jacobians_match_env_step_differences(env_id: str) -> None:
     for t in range(4):
         a_ref, b_ref = env_step_jacobians(env, model, states[t], actions[t], eps=1e-6)
         scale_a, scale_b = max(1.0, np.abs(a_ref).max()), max(1.0, np.abs(b_ref).max())
-        np.testing.assert_allclose(a_model[t], a_ref, rtol=0, atol=1e-6 * scale_a)
-        np.testing.assert_allclose(b_model[t], b_ref, rtol=0, atol=1e-6 * scale_b)
+        np.testing.assert_allclose(a_model[t], a_ref, rtol=0, atol=tol * scale_a)
+        np.testing.assert_allclose(b_model[t], b_ref, rtol=0, atol=tol * scale_b)
     # Sanity of the linearisation itself: it predicts a small perturbation's effect (contact-free Reacher only).
     if env_id == "Reacher-v5":
         rng = np.random.default_rng(0)
@@ -200,5 +204,7 @@ def test_clear_errors() -> None:
     model = MujocoModel(gym.make("Walker2d-v5"), reward_fn=lambda s, a, s2: np.zeros(len(s)))
     with pytest.raises(ValueError, match="Expected states"):
         model.step(np.zeros((2, model.state_dim + 1)), np.zeros((2, model.action_dim)))
+    with pytest.raises(ValueError, match="fd_method"):
+        MujocoModel(gym.make("Reacher-v5"), fd_method="backward")
     with pytest.raises(ValueError, match="nthread"):
         MujocoModel(gym.make("Reacher-v5"), nthread=0)

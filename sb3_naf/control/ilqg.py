@@ -348,6 +348,7 @@ class ILQG:
         u_init: np.ndarray,
         max_iterations: int | None = None,
         mu: float | None = None,
+        compute_gains: bool = True,
     ) -> ILQGResult:
         """
         Optimise the actions from x0.
@@ -356,6 +357,9 @@ class ILQG:
         :param u_init: (T, m) initial actions (clamped to the bounds)
         :param max_iterations: iteration limit (default: the constructor's)
         :param mu: initial regularisation (default: ``mu_init``), e.g. the previous result's ``mu`` in MPC
+        :param compute_gains: run the final backward pass at the returned plan for the Eq. (2) gains; MPC, which
+            replans at every step and applies only the first action, skips it (half the derivative work per step)
+            and gets the k, K, Quu of the last backward pass instead (around the plan before the last accepted step)
         :return: the best plan found and the Eq. (2) gains around it
         """
         start = time.perf_counter()
@@ -382,6 +386,7 @@ class ILQG:
         k_warm = zeros_k
         last_quu = np.zeros((T, m, m))
         derivs: tuple | None = self._derivatives(states, actions)
+        bp: _BackwardPass | None = None
         iteration = 0
         while iteration < max_iterations:
             iteration += 1
@@ -428,7 +433,8 @@ class ILQG:
                 if improvement < tol:
                     converged, message = True, f"improvement {improvement:.3g} < tolerance {tol:.3g}"
                     break
-                derivs = self._derivatives(states, actions)
+                if iteration < max_iterations:  # derivatives at the new plan only if another iteration uses them
+                    derivs = self._derivatives(states, actions)
             else:
                 history.append(total)
                 if expected[0] < tol:
@@ -444,7 +450,9 @@ class ILQG:
         # Eq. (2) gains around the returned plan: one more backward pass at its nominal
         gains_mu = 0.0
         k, K, Quu = zeros_k, zeros_K, last_quu
-        if not failed_backward:
+        if not compute_gains and not failed_backward and bp is not None:
+            k, K, Quu, gains_mu = bp.k, bp.K, bp.Quu_reg, mu
+        elif not failed_backward:
             if derivs is None:
                 derivs = self._derivatives(states, actions)
             gains_mu = mu if self.final_mu is None else float(self.final_mu)

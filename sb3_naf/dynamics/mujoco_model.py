@@ -35,7 +35,9 @@ class MujocoModel(DynamicsModel):
     :param reward_fn: r(states, actions, next_states) -> (B,), overriding the built-in state-space reward of the env
         (``sb3_naf.dynamics.rewards``)
     :param termination_fn: next_states -> (B,) bool, overriding the built-in one
-    :param fd_eps: step of the centred finite differences (tangent coordinates and actions)
+    :param fd_eps: step of the finite differences of the Jacobians (tangent coordinates and actions)
+    :param fd_method: ``"central"`` (default, error O(eps^2)) or ``"forward"`` (error O(eps), half the transitions:
+        for MPC, where the linearisation is most of the work)
     :param hessian_eps: step of the second differences of the reward (larger: second differences lose digits)
     :param reward_hessian: ``"gauss-newton"`` (default, fast) or ``"full"`` (second differences of the whole step),
         see :meth:`reward_expansion`
@@ -50,6 +52,7 @@ class MujocoModel(DynamicsModel):
         fd_eps: float = 1e-6,
         hessian_eps: float = 1e-4,
         reward_hessian: str = "gauss-newton",
+        fd_method: str = "central",
     ) -> None:
         base = env.unwrapped
         if not isinstance(base, MujocoEnv):
@@ -66,6 +69,9 @@ class MujocoModel(DynamicsModel):
         if reward_hessian not in ("gauss-newton", "full"):
             raise ValueError(f"reward_hessian must be 'gauss-newton' or 'full', got {reward_hessian!r}")
         self.reward_hessian = reward_hessian
+        if fd_method not in ("central", "forward"):
+            raise ValueError(f"fd_method must be 'central' or 'forward', got {fd_method!r}")
+        self.fd_method = fd_method
         self._reward_inputs: np.ndarray | None = None
         self._linearization_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.env = base
@@ -235,9 +241,9 @@ class MujocoModel(DynamicsModel):
 
     def linearize(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
-        A_t = d x_{t+1} / d x_t and B_t = d x_{t+1} / d u_t in tangent coordinates, by centred differences of the
-        whole env step (step ``fd_eps``), all 2 (n + m) perturbations of all T steps in one batched
-        ``mujoco.rollout`` call.
+        A_t = d x_{t+1} / d x_t and B_t = d x_{t+1} / d u_t in tangent coordinates, by finite differences of the
+        whole env step (step ``fd_eps``; centred: 2 (n + m) transitions per time step, forward: n + m + 1), all
+        perturbations of all T steps in one batched ``mujoco.rollout`` call.
 
         :param states: (T, state_dim)
         :param actions: (T, action_dim)
@@ -246,10 +252,21 @@ class MujocoModel(DynamicsModel):
         states, actions = self._check(states, actions)
         horizon, n, m = len(states), self.tangent_dim, self.action_dim
         pert_states, pert_actions = self._perturbed(states, actions, self.fd_eps)
-        next_states = self._transition(pert_states, pert_actions).reshape(horizon, 2 * (n + m), self.state_dim)
-        plus, minus = next_states[:, : n + m], next_states[:, n + m :]
-        diff = self.state_difference(plus.reshape(-1, self.state_dim), minus.reshape(-1, self.state_dim))
-        jac = diff.reshape(horizon, n + m, n).transpose(0, 2, 1) / (2 * self.fd_eps)
+        if self.fd_method == "forward":
+            # Only the +eps half of the stencil, plus the nominal transition per time step.
+            keep = np.tile(np.arange(2 * (n + m)) < n + m, horizon)
+            pert_states = np.concatenate([pert_states[keep].reshape(horizon, n + m, -1), states[:, None]], axis=1)
+            pert_actions = np.concatenate([pert_actions[keep].reshape(horizon, n + m, -1), actions[:, None]], axis=1)
+            next_states = self._transition(pert_states.reshape(-1, self.state_dim), pert_actions.reshape(-1, m))
+            next_states = next_states.reshape(horizon, n + m + 1, self.state_dim)
+            plus, reference = next_states[:, : n + m], np.repeat(next_states[:, n + m :], n + m, axis=1)
+            scale = self.fd_eps
+        else:
+            next_states = self._transition(pert_states, pert_actions).reshape(horizon, 2 * (n + m), self.state_dim)
+            plus, reference = next_states[:, : n + m], next_states[:, n + m :]
+            scale = 2 * self.fd_eps
+        diff = self.state_difference(plus.reshape(-1, self.state_dim), reference.reshape(-1, self.state_dim))
+        jac = diff.reshape(horizon, n + m, n).transpose(0, 2, 1) / scale
         a_mat, b_mat = jac[:, :, :n], jac[:, :, n:]
         self._linearization_cache = (states.copy(), actions.copy(), a_mat, b_mat)
         return a_mat, b_mat
@@ -303,6 +320,39 @@ class MujocoModel(DynamicsModel):
         grad = (fpp[:, diag] - fmm[:, diag]) / (4 * h)
         return values[:, -1], grad, hess
 
+    @staticmethod
+    def _compact_offsets(d: int, h: float) -> np.ndarray:
+        """
+        A cheaper stencil of 1 + 2d + d(d-1)/2 points: z, z +- h e_i, z + h (e_i + e_j) for i < j (the reward
+        function is evaluated on it for every time step, so this is 28 instead of 85 points for d = 6).
+
+        :return: offsets (1 + 2d + d(d-1)/2, d)
+        """
+        eye = np.eye(d)
+        iu, ju = np.triu_indices(d, k=1)
+        return np.concatenate([np.zeros((1, d)), h * eye, -h * eye, h * (eye[iu] + eye[ju])])
+
+    @staticmethod
+    def _from_compact(values: np.ndarray, d: int, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Centred gradient and diagonal (error O(h^2)), forward off-diagonal second differences (error O(h)).
+
+        :param values: (T, 1 + 2d + d(d-1)/2) values on :meth:`_compact_offsets`
+        :return: value (T,), gradient (T, d), Hessian (T, d, d)
+        """
+        f0 = values[:, 0]
+        fp, fm = values[:, 1 : 1 + d], values[:, 1 + d : 1 + 2 * d]
+        fpp = values[:, 1 + 2 * d :]
+        grad = (fp - fm) / (2 * h)
+        hess = np.zeros((len(values), d, d))
+        idx = np.arange(d)
+        hess[:, idx, idx] = (fp - 2 * f0[:, None] + fm) / (h * h)
+        iu, ju = np.triu_indices(d, k=1)
+        off = (fpp - fp[:, iu] - fp[:, ju] + f0[:, None]) / (h * h)
+        hess[:, iu, ju] = off
+        hess[:, ju, iu] = off
+        return f0, grad, hess
+
     def _full_reward_expansion(self, states: np.ndarray, actions: np.ndarray) -> RewardExpansion:
         horizon, n, m = len(states), self.tangent_dim, self.action_dim
         d = n + m
@@ -351,7 +401,7 @@ class MujocoModel(DynamicsModel):
         active = self.reward_inputs(states, actions)
         k = len(active)
         h = self.hessian_eps
-        offsets, iu, ju = self._second_difference_offsets(k, h)
+        offsets = self._compact_offsets(k, h)
         full = np.zeros((len(offsets), 2 * n + m))
         full[:, active] = offsets
         ns = len(offsets)
@@ -360,7 +410,7 @@ class MujocoModel(DynamicsModel):
         us = np.repeat(actions, ns, axis=0) + deltas[:, n : n + m]
         xn = self.state_add(np.repeat(next_states, ns, axis=0), deltas[:, n + m :])
         values = self.reward_fn(xs, us, xn).reshape(horizon, ns)
-        r0, g_w, h_w = self._from_second_differences(values, iu, ju, k, h)
+        r0, g_w, h_w = self._from_compact(values, k, h)
         # dw / dz for z = (dx, du): rows [I 0], [0 I], [A B]; keep the active rows.
         dw_dz = np.zeros((horizon, 2 * n + m, n + m))
         dw_dz[:, :n, :n] = np.eye(n)

@@ -1,0 +1,129 @@
+"""
+Model-predictive control with iLQG (appendix 1.5): at every step, a few iLQG iterations over a receding horizon H
+from the env's current simulator state, warm-started with the previous plan shifted by one step; the first action is
+applied. On the true model (:class:`~sb3_naf.dynamics.MujocoModel`) this is the paper's "MPC" controller.
+"""
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_naf.control.ilqg import ILQG, ILQGResult
+from sb3_naf.dynamics.mujoco_model import MujocoModel
+
+
+def _unwrapped_envs(env: gym.Env | VecEnv) -> list[Any]:
+    """The unwrapped envs a controller reads the simulator state from (a DummyVecEnv's, or one env)."""
+    if isinstance(env, VecEnv):
+        inner: Any = env
+        while not isinstance(inner, DummyVecEnv):
+            if not hasattr(inner, "venv"):
+                raise TypeError(
+                    f"MPCController reads the simulator state of each env in-process: {type(inner).__name__} is not "
+                    "supported (use a DummyVecEnv)"
+                )
+            inner = inner.venv
+        return [e.unwrapped for e in inner.envs]
+    return [env.unwrapped]
+
+
+class MPCController:
+    """
+    Receding-horizon iLQG, usable like an SB3 policy: ``predict(obs, state, episode_start)`` returns actions in
+    the env's units, so ``evaluate_policy(mpc, env)`` works.
+
+    :param model: a dynamics model that can read an env's state (``model.get_state(env)``), e.g. ``MujocoModel``
+    :param env: the env (or DummyVecEnv) being controlled: its simulator state is read at every ``predict``
+    :param horizon: H, the planning horizon in env steps
+    :param iterations: iLQG iterations per control step (the appendix: 1-3)
+    :param initial_action: (m,) action the first plan is filled with (default: the middle of the action bounds)
+    :param ilqg_kwargs: more :class:`ILQG` arguments (regularisation schedule, line search, tolerances)
+    """
+
+    def __init__(
+        self,
+        model: MujocoModel,
+        env: gym.Env | VecEnv,
+        horizon: int = 20,
+        iterations: int = 1,
+        initial_action: np.ndarray | None = None,
+        ilqg_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {iterations}")
+        self.model = model
+        self.envs = _unwrapped_envs(env)
+        self.horizon = int(horizon)
+        self.iterations = int(iterations)
+        self.ilqg = ILQG(model, self.horizon, max_iterations=self.iterations, **(ilqg_kwargs or {}))
+        middle = 0.5 * (model.action_low + model.action_high)
+        self.initial_action = middle if initial_action is None else np.asarray(initial_action, dtype=np.float64)
+        self.plans = [self._initial_plan() for _ in self.envs]
+        self.mus = [self.ilqg.mu_init for _ in self.envs]
+        #: the last iLQG result per env
+        self.last_results: list[ILQGResult | None] = [None for _ in self.envs]
+        #: control steps whose backward pass failed (the shifted last good plan was applied)
+        self.n_failures = 0
+        #: control steps taken
+        self.n_steps = 0
+
+    def _initial_plan(self) -> np.ndarray:
+        return np.tile(self.initial_action, (self.horizon, 1))
+
+    def reset(self, index: int | None = None) -> None:
+        """Forget the plan of one env (``index``) or of all: the next step plans from scratch."""
+        for i in range(len(self.envs)) if index is None else [index]:
+            self.plans[i] = self._initial_plan()
+            self.mus[i] = self.ilqg.mu_init
+            self.last_results[i] = None
+
+    def act(self, state: np.ndarray, index: int = 0) -> np.ndarray:
+        """
+        One MPC step from a model state.
+
+        :param state: (state_dim,)
+        :param index: which env's plan to warm-start from and update
+        :return: (m,) action in env units
+        """
+        result = self.ilqg.solve(state, self.plans[index], mu=self.mus[index], compute_gains=False)
+        self.n_steps += 1
+        if result.failed_backward or not np.all(np.isfinite(result.actions)):
+            # Fall back to the last good plan (the shifted one iLQG started from), and regularise more next time.
+            self.n_failures += 1
+            actions = np.clip(self.plans[index], self.model.action_low, self.model.action_high)
+            self.mus[index] = min(self.ilqg.mu_max, max(self.mus[index], 1.0) * 10.0)
+        else:
+            actions = result.actions
+            self.mus[index] = max(result.mu, self.ilqg.mu_min)
+        self.last_results[index] = result
+        # Warm start: shift by one step, repeat the last action at the end.
+        self.plans[index] = np.concatenate([actions[1:], actions[-1:]])
+        return actions[0].copy()
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """
+        SB3's policy API. The observation only gives the batch size: MPC plans from each env's simulator state.
+
+        :param observation: (n_envs, obs_dim) or (obs_dim,)
+        :param episode_start: (n_envs,) True where an episode starts (its plan is reset)
+        :return: actions (n_envs, m) (or (m,) for one unbatched observation) and no recurrent state
+        """
+        obs = next(iter(observation.values())) if isinstance(observation, dict) else np.asarray(observation)
+        batched = obs.ndim > 1
+        n = obs.shape[0] if batched else 1
+        if n != len(self.envs):
+            raise ValueError(f"{n} observations for {len(self.envs)} envs")
+        actions = np.empty((n, self.model.action_dim), dtype=np.float32)
+        for i, env in enumerate(self.envs):
+            if episode_start is not None and episode_start[i]:
+                self.reset(i)
+            actions[i] = self.act(self.model.get_state(env), i)
+        return (actions if batched else actions[0]), None
