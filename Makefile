@@ -46,6 +46,9 @@ type: $(STAMP)
 benchmarks: $(STAMP)
 	$(PY) benchmarks/throughput.py
 	$(PY) benchmarks/learning.py
+	$(PY) benchmarks/exploration.py
+	$(PY) benchmarks/domains.py
+	$(PY) benchmarks/mpc.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -16,14 +16,6 @@ from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
 from sb3_naf.control import MPCController
 from sb3_naf.dynamics import MujocoModel
 
-SMALL_KWARGS = {
-    "learning_starts": 50,
-    "batch_size": 32,
-    "buffer_size": 10_000,
-    "gradient_steps": 1,
-    "policy_kwargs": {"net_arch": [32, 32]},
-}
-
 
 def test_mpc_reaches_the_target_on_reacher() -> None:
     """One episode of MPC (H = 20, one iLQG iteration per step) brings the fingertip within 1 cm of the target."""
@@ -81,7 +73,7 @@ class ConstantController:
         return self.action.copy(), None
 
 
-def test_callback_injects_mpc_episodes_with_sb3_storage() -> None:
+def test_callback_injects_mpc_episodes_with_sb3_storage(small_kwargs: dict) -> None:
     """InvertedPendulum-v5: bounds [-3, 3] (scaling is visible), terminations (not timeouts) when the pole falls."""
     action = np.array([2.4], dtype=np.float32)
     controllers: list[ConstantController] = []
@@ -91,7 +83,7 @@ def test_callback_injects_mpc_episodes_with_sb3_storage() -> None:
         return controllers[-1]
 
     callback = MPCEpisodeCallback(0.5, controller_factory=factory, seed=3)
-    model = NAF("MlpPolicy", "InvertedPendulum-v5", seed=0, **{**SMALL_KWARGS, "learning_starts": 10})
+    model = NAF("MlpPolicy", "InvertedPendulum-v5", seed=0, **{**small_kwargs, "learning_starts": 10})
     model.learn(60, callback=callback)
     buffer = model.replay_buffer
     n = buffer.size()
@@ -113,10 +105,10 @@ def test_callback_injects_mpc_episodes_with_sb3_storage() -> None:
     assert model._n_updates > 0
 
 
-def test_callback_marks_timeouts_and_nstep_buffer() -> None:
+def test_callback_marks_timeouts_and_nstep_buffer(small_kwargs: dict) -> None:
     """Reacher-v5 never terminates: MPC episodes end in a timeout, stored as TimeLimit.truncated; n-step buffer."""
     callback = MPCEpisodeCallback(0.5, controller_factory=lambda env: ConstantController(np.zeros(2, np.float32)))
-    model = NAF("MlpPolicy", "Reacher-v5", seed=0, n_steps=3, **SMALL_KWARGS)
+    model = NAF("MlpPolicy", "Reacher-v5", seed=0, n_steps=3, **small_kwargs)
     model.learn(100, callback=callback)
     buffer = model.replay_buffer
     assert type(buffer).__name__ == "NStepReplayBuffer"
@@ -127,19 +119,19 @@ def test_callback_marks_timeouts_and_nstep_buffer() -> None:
     np.testing.assert_array_equal(np.flatnonzero(buffer.dones[:n, 0]), [49, 99, 149, 199])
 
 
-def test_callback_with_true_mpc_on_reacher() -> None:
+def test_callback_with_true_mpc_on_reacher(small_kwargs: dict) -> None:
     callback = MPCEpisodeCallback(0.5, controller_factory=default_mpc_factory(horizon=5, fd_method="forward"))
-    model = NAF("MlpPolicy", "Reacher-v5", seed=0, **SMALL_KWARGS)
+    model = NAF("MlpPolicy", "Reacher-v5", seed=0, **small_kwargs)
     model.learn(50, callback=callback)
     assert callback.n_mpc_episodes == 1 and callback.n_mpc_timesteps == 50
     # MPC is a good controller: its episode beats a random-action Reacher episode (about -43 on average) clearly.
     assert callback.mpc_returns[0] > -20.0
 
 
-def test_callback_setup_errors() -> None:
+def test_callback_setup_errors(small_kwargs: dict) -> None:
     with pytest.raises(ValueError, match="mpc_fraction"):
         MPCEpisodeCallback(1.0)
-    kwargs = {**SMALL_KWARGS, "learning_starts": 1}
+    kwargs = {**small_kwargs, "learning_starts": 1}
     fixed = lambda env: ConstantController(np.zeros(2, np.float32))  # noqa: E731
     with pytest.raises(ValueError, match="n_envs=1"):
         NAF("MlpPolicy", make_vec_env("Reacher-v5", n_envs=2), **kwargs).learn(10, callback=MPCEpisodeCallback(0.5, fixed))
@@ -155,3 +147,16 @@ def test_callback_setup_errors() -> None:
             replay_buffer_kwargs={"handle_timeout_termination": False},
             **kwargs,
         ).learn(10, callback=MPCEpisodeCallback(0.5, fixed))
+
+
+def test_mpc_falls_back_to_the_last_plan_when_the_backward_pass_fails() -> None:
+    """A reward convex in u (Quu positive definite) cannot be regularised to a maximum within mu_max: every solve
+    reports failed_backward, and MPC applies the shifted previous plan instead of NaN or garbage."""
+    env = gym.make("Reacher-v5")
+    env.reset(seed=0)
+    model = MujocoModel(env, reward_fn=lambda s, a, s2: 100.0 * np.sum(np.square(a), axis=1))
+    mpc = MPCController(model, env, horizon=5, iterations=1, ilqg_kwargs={"mu_max": 1.0})
+    mpc.plans[0][:] = np.array([0.3, -0.2])
+    action = mpc.act(model.get_state())
+    np.testing.assert_allclose(action, [0.3, -0.2])
+    assert mpc.n_failures == 1 and mpc.last_results[0] is not None and mpc.last_results[0].failed_backward
