@@ -6,6 +6,8 @@ The runs, evaluation and outputs are those of ``benchmarks/learning.py`` (same o
 of ``benchmarks/configs/naf_{precision,ou,normal}.yml`` and the result files ``exploration.*``:
 
     python benchmarks/exploration.py
+    python benchmarks/exploration.py --envs sb3_naf/Canada2d-v0 sb3_naf/Swimmer6-v0 --eval-episodes 10 \
+        --tag exploration_domains
     python benchmarks/exploration.py --envs Reacher-v5 --seeds 0 --timesteps 3000 --out /tmp/bench   # smoke run
 """
 
@@ -17,4 +19,5 @@ import learning
 
 if __name__ == "__main__":
     defaults = ["--algos", "naf_precision", "naf_ou", "naf_normal", "--envs", "Reacher-v5", "Swimmer-v5"]
+    defaults += ["--reference", "naf_ou"]  # the table's "final >=" column: NAF-P against OU noise with Gaussian innovations
     learning.main(defaults + sys.argv[1:], description=__doc__ or "", tag="exploration")

@@ -85,6 +85,11 @@ def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
     return classes[algo.split("_")[0]](policy, env, seed=seed, verbose=0, **config), n_timesteps
 
 
+def run_path(run_dir: str, env_id: str, algo: str, seed: int) -> str:
+    """One run's CSV; namespaced env ids (``sb3_naf/Canada2d-v0``) get ``_`` for ``/``."""
+    return os.path.join(run_dir, f"{env_id.replace('/', '_')}_{algo}_seed{seed}.csv")
+
+
 def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, eval_episodes: int, run_dir: str) -> str:
     """Train one (env, algo, seed) and write its evaluation curve; returns the CSV path."""
     import gymnasium as gym
@@ -93,7 +98,7 @@ def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, e
     from stable_baselines3.common.monitor import Monitor
 
     th.set_num_threads(1)
-    path = os.path.join(run_dir, f"{env_id}_{algo}_seed{seed}.csv")
+    path = run_path(run_dir, env_id, algo, seed)
     if os.path.exists(path):
         with open(path) as file:
             rows = list(csv.DictReader(file))
@@ -207,6 +212,7 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=["Pendulum-v1", "Reacher-v5"])
     parser.add_argument("--algos", nargs="+", default=["naf", "ddpg", "td3", "sac"])
+    parser.add_argument("--reference", default="ddpg", help="the algo the 'final >=' column compares to")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--timesteps", type=int, default=None, help="override the per-env budget (same for every algo)")
     parser.add_argument("--eval-freq", type=int, default=2000)
@@ -227,7 +233,7 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
     ]
     if args.aggregate_only:
         # Tables and plots from the runs already written; the missing ones are listed, not run.
-        paths = [os.path.join(run_dir, f"{env_id}_{algo}_seed{seed}.csv") for env_id, algo, seed, *_ in jobs]
+        paths = [run_path(run_dir, env_id, algo, seed) for env_id, algo, seed, *_ in jobs]
         missing = [p for p in paths if not os.path.exists(p)]
         if missing:
             print("not run (yet):", ", ".join(os.path.basename(p) for p in missing))
@@ -269,9 +275,16 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
         writer = csv.DictWriter(file, fieldnames=FIELDS)
         writer.writeheader()
         writer.writerows(rows)
+
+    def compare(s: dict[str, Any], ref: dict[str, Any] | None) -> str:
+        if ref is None or s["algo"] == args.reference:
+            return ""
+        return "yes" if s["final_mean"] >= ref["final_mean"] else "no"
+
+    reference = args.reference.upper().replace("_", " ")
     table_rows = []
     for s in summary:
-        ddpg = next((d for d in summary if d["env"] == s["env"] and d["algo"] == "ddpg"), None)
+        ref = next((d for d in summary if d["env"] == s["env"] and d["algo"] == args.reference), None)
         table_rows.append(
             [
                 s["env"],
@@ -280,12 +293,22 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
                 s["timesteps"],
                 f"{s['final_mean']:.2f} ± {s['final_std']:.2f}",
                 f"{s['best_mean']:.2f} ± {s['best_std']:.2f}",
-                "" if ddpg is None or s["algo"] == "ddpg" else ("yes" if s["final_mean"] >= ddpg["final_mean"] else "no"),
+                compare(s, ref),
                 f"{s['steps_per_second']:.0f}",
                 s["diverged_seeds"],
             ]
         )
-    header = ["env", "algo", "seeds", "env steps", "final return", "best return", "final ≥ DDPG", "steps/s", "diverged"]
+    header = [
+        "env",
+        "algo",
+        "seeds",
+        "env steps",
+        "final return",
+        "best return",
+        f"final ≥ {reference}",
+        "steps/s",
+        "diverged",
+    ]
     markdown = "\n".join(
         [
             f"# {args.tag}: " + ", ".join(a.upper().replace("_", " ") for a in ordered_algos(rows)),

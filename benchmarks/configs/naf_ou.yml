@@ -16,3 +16,19 @@ Swimmer-v5:
   noise_std: 0.3
   policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
 
+
+sb3_naf/Canada2d-v0:
+  n_timesteps: 30000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'ornstein-uhlenbeck'
+  noise_std: 0.3
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/Swimmer6-v0:
+  n_timesteps: 30000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'ornstein-uhlenbeck'
+  noise_std: 0.3
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"

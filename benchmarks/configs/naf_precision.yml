@@ -18,3 +18,21 @@ Swimmer-v5:
   noise_precision_start: 5000
   policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
 
+
+sb3_naf/Canada2d-v0:
+  n_timesteps: 30000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'precision-ou'
+  noise_std: 0.3
+  noise_precision_start: 5000
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/Swimmer6-v0:
+  n_timesteps: 30000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'precision-ou'
+  noise_std: 0.3
+  noise_precision_start: 5000
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
