@@ -332,9 +332,11 @@ class ILQG:
             dx = self.model.state_difference(X[:, t], states[t])
             u = actions[t] + alphas[:, None] * k[t] + dx @ K[t].T
             U[:, t] = np.clip(u, self.action_low, self.action_high)
-            step = self.model.step(X[:, t], U[:, t])  # terminations ignored (fixed horizon)
-            X[:, t + 1] = step.next_states
-            rewards += np.asarray(step.rewards, np.float64)
+            X[:, t + 1] = self.model.transition(X[:, t], U[:, t])  # terminations ignored (fixed horizon)
+        # The rewards of all B x T transitions in one call (a per-step call costs more than the kinematics it runs).
+        flat = (B * T, self.model.state_dim)
+        step_rewards = self.model.reward(X[:, :-1].reshape(flat), U.reshape(B * T, self._m), X[:, 1:].reshape(flat))
+        rewards += np.asarray(step_rewards, np.float64).reshape(B, T).sum(axis=1)
         for b in range(B):
             if np.isfinite(rewards[b]) and np.all(np.isfinite(X[b])):
                 rewards[b] += float(self.model.final_reward_expansion(X[b, -1])[0])

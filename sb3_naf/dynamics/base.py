@@ -80,6 +80,28 @@ class DynamicsModel(ABC):
         :param actions: (B, action_dim), env units
         """
 
+    def transition(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """
+        Next states only (closed-loop rollouts step state by state and need the rewards only at the end).
+
+        :param states: (B, state_dim)
+        :param actions: (B, action_dim)
+        :return: (B, state_dim)
+        """
+        return self.step(states, actions).next_states
+
+    def reward(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """
+        r(x_t, u_t, x_{t+1}) for transitions already simulated. The default steps the model again (correct for any
+        model whose step is deterministic); models with a state-space reward override it with one batched call.
+
+        :param states: (B, state_dim)
+        :param actions: (B, action_dim)
+        :param next_states: (B, state_dim)
+        :return: (B,)
+        """
+        return self.step(states, actions).rewards
+
     def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
         Open-loop rollouts (models with a faster batched path override this).

@@ -92,6 +92,8 @@ class MujocoModel(DynamicsModel):
         self._pool = mj_rollout.Rollout(nthread=nthread) if nthread > 1 else None
         # Free and ball joints have quaternions in qpos: positions are perturbed and differenced on the manifold.
         self._has_quaternions = bool(np.any(np.isin(model.jnt_type, [mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL])))
+        # Without quaternions (nq == nv) and plugin state, tangent coordinates are the state vector minus its time.
+        self._plain_tangent = not self._has_quaternions and self.state_dim == 1 + self.tangent_dim
         self._qpos = slice(1, 1 + self.nq)
         self._qvel = slice(1 + self.nq, 1 + self.nq + self.nv)
         self._act = slice(1 + self.nq + self.nv, 1 + self.nq + self.nv + self.na)
@@ -160,6 +162,14 @@ class MujocoModel(DynamicsModel):
         rewards = self.reward_fn(states, actions, next_states)
         return StepResult(next_states, rewards, self.termination_fn(next_states))
 
+    def transition(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """:param states: (B, state_dim) :param actions: (B, action_dim) :return: next states (B, state_dim)"""
+        return self._transition(*self._check(states, actions))
+
+    def reward(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """The state-space reward of simulated transitions, one batched call: (B,)"""
+        return self.reward_fn(np.atleast_2d(states), np.atleast_2d(actions), np.atleast_2d(next_states))
+
     def rollout(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
         Open-loop rollouts in one ``mujoco.rollout`` call.
@@ -190,6 +200,8 @@ class MujocoModel(DynamicsModel):
         :return: (B, tangent_dim) = [dq, dq_dot, d_act]
         """
         states = np.atleast_2d(states)
+        if self._plain_tangent:  # the state after its time entry is [qpos, qvel, act]: a plain difference
+            return (states - reference)[:, 1:]
         reference = np.broadcast_to(reference, states.shape)
         out = np.empty((states.shape[0], self.tangent_dim))
         if self._has_quaternions:
@@ -209,6 +221,9 @@ class MujocoModel(DynamicsModel):
         """
         deltas = np.atleast_2d(deltas)
         out = np.array(np.broadcast_to(states, (deltas.shape[0], self.state_dim)))
+        if self._plain_tangent:
+            out[:, 1:] += deltas
+            return out
         if self._has_quaternions:
             for i in range(out.shape[0]):
                 qpos = out[i, self._qpos].copy()

@@ -29,13 +29,15 @@ def never_terminates(next_states: np.ndarray) -> np.ndarray:
 
 def _body_positions(model: mujoco.MjModel, data: mujoco.MjData, states: np.ndarray, body_ids: list[int]) -> np.ndarray:
     """:return: (B, K, 3) world positions of bodies by forward kinematics of each state's qpos (on ``data``)"""
-    qpos = states[:, 1 : 1 + model.nq]
-    out = np.empty((len(states), len(body_ids), 3))
-    for i in range(len(states)):
+    from sb3_naf.envs.base import unique_rows
+
+    qpos, inverse = unique_rows(states[:, 1 : 1 + model.nq])  # kinematics once per distinct configuration
+    out = np.empty((len(qpos), len(body_ids), 3))
+    for i in range(len(qpos)):
         data.qpos[:] = qpos[i]
         mujoco.mj_kinematics(model, data)
         out[i] = data.xpos[body_ids]
-    return out
+    return out[inverse]
 
 
 def state_reward_functions(env: MujocoEnv) -> tuple[StateRewardFn | None, TerminationFn]:

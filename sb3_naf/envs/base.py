@@ -31,6 +31,21 @@ ASSETS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets")
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
+def unique_rows(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Distinct rows of a batch of joint positions, for forward kinematics once per distinct configuration: the
+    finite-difference stencils of the model-based code perturb velocities and actions as often as positions, and
+    those rows share a configuration.
+
+    :param qpos: (B, nq)
+    :return: the distinct rows (U, nq) and, for each input row, its index among them (B,)
+    """
+    if len(qpos) <= 2:
+        return qpos, np.arange(len(qpos))
+    distinct, inverse = np.unique(qpos, axis=0, return_inverse=True)
+    return distinct, inverse.reshape(-1)
+
+
 class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
     """
     A Gymnasium MuJoCo env whose observation, reward and termination are functions of the MuJoCo state.
@@ -117,13 +132,13 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         :param site_ids: K site ids
         :return: (B, K, 3)
         """
-        qpos = self.state_qpos(np.atleast_2d(states))
+        qpos, inverse = unique_rows(self.state_qpos(np.atleast_2d(states)))
         out = np.empty((qpos.shape[0], len(site_ids), 3))
         for i in range(qpos.shape[0]):
             self._kin_data.qpos[:] = qpos[i]
             mujoco.mj_kinematics(self.model, self._kin_data)
             out[i] = self._kin_data.site_xpos[site_ids]
-        return out
+        return out[inverse]
 
     def body_frames(self, states: np.ndarray, body_ids: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
@@ -133,7 +148,7 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         :param body_ids: K body ids
         :return: positions (B, K, 3) and rotation matrices (B, K, 3, 3)
         """
-        qpos = self.state_qpos(np.atleast_2d(states))
+        qpos, inverse = unique_rows(self.state_qpos(np.atleast_2d(states)))
         pos = np.empty((qpos.shape[0], len(body_ids), 3))
         mat = np.empty((qpos.shape[0], len(body_ids), 3, 3))
         for i in range(qpos.shape[0]):
@@ -141,7 +156,7 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
             mujoco.mj_kinematics(self.model, self._kin_data)
             pos[i] = self._kin_data.xpos[body_ids]
             mat[i] = self._kin_data.xmat[body_ids].reshape(-1, 3, 3)
-        return pos, mat
+        return pos[inverse], mat[inverse]
 
     # ----------------------------------------------------------------------------------------------------------------
     # The functions subclasses define
