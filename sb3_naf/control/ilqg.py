@@ -280,7 +280,8 @@ class ILQG:
             Quu = 0.5 * (Quu + Quu.T)
             # Levenberg-Marquardt on Q_uu (reward form: subtract mu I to push it towards negative definite)
             Quu_reg = Quu - mu * eye
-            if not (np.all(np.isfinite(Quu_reg)) and np.all(np.isfinite(Qu)) and np.all(np.isfinite(Qux))):
+            # One reduction for the finiteness of all three (a NaN or inf anywhere makes the sum non-finite).
+            if not np.isfinite(Quu_reg.sum() + Qu.sum() + Qux.sum()):
                 quu_raw[t] = np.where(np.isfinite(Quu), Quu, 0.0)
                 return None, quu_raw
             H = -Quu_reg  # cost-form Hessian, must be positive definite
@@ -290,7 +291,7 @@ class ILQG:
                 quu_raw[t] = Quu
                 return None, quu_raw
             # k_t = -Q_uu^{-1} Q_u, K_t = -Q_uu^{-1} Q_ux (appendix), i.e. H^{-1} Q_u and H^{-1} Q_ux
-            gains = np.linalg.solve(H, np.column_stack([Qu, Qux]))
+            gains = np.linalg.solve(H, np.concatenate([Qu[:, None], Qux], axis=1))
             k_t, K_t = gains[:, 0], gains[:, 1:]
             if bounded:
                 lower = self.action_low - actions[t]
