@@ -33,10 +33,11 @@ def _body_positions(model: mujoco.MjModel, data: mujoco.MjData, states: np.ndarr
 
     qpos, inverse = unique_rows(states[:, 1 : 1 + model.nq])  # kinematics once per distinct configuration
     out = np.empty((len(qpos), len(body_ids), 3))
+    data_qpos, data_xpos = data.qpos, data.xpos  # views, fetched once: attribute access costs as much as the kinematics
     for i in range(len(qpos)):
-        data.qpos[:] = qpos[i]
+        data_qpos[:] = qpos[i]
         mujoco.mj_kinematics(model, data)
-        out[i] = data.xpos[body_ids]
+        out[i] = data_xpos[body_ids]
     return out[inverse]
 
 

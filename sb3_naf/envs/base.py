@@ -134,10 +134,11 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         """
         qpos, inverse = unique_rows(self.state_qpos(np.atleast_2d(states)))
         out = np.empty((qpos.shape[0], len(site_ids), 3))
+        data_qpos, data_site_xpos = self._kin_data.qpos, self._kin_data.site_xpos  # views, fetched once
         for i in range(qpos.shape[0]):
-            self._kin_data.qpos[:] = qpos[i]
+            data_qpos[:] = qpos[i]
             mujoco.mj_kinematics(self.model, self._kin_data)
-            out[i] = self._kin_data.site_xpos[site_ids]
+            out[i] = data_site_xpos[site_ids]
         return out[inverse]
 
     def body_frames(self, states: np.ndarray, body_ids: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -151,11 +152,12 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         qpos, inverse = unique_rows(self.state_qpos(np.atleast_2d(states)))
         pos = np.empty((qpos.shape[0], len(body_ids), 3))
         mat = np.empty((qpos.shape[0], len(body_ids), 3, 3))
+        data_qpos, data_xpos, data_xmat = self._kin_data.qpos, self._kin_data.xpos, self._kin_data.xmat
         for i in range(qpos.shape[0]):
-            self._kin_data.qpos[:] = qpos[i]
+            data_qpos[:] = qpos[i]
             mujoco.mj_kinematics(self.model, self._kin_data)
-            pos[i] = self._kin_data.xpos[body_ids]
-            mat[i] = self._kin_data.xmat[body_ids].reshape(-1, 3, 3)
+            pos[i] = data_xpos[body_ids]
+            mat[i] = data_xmat[body_ids].reshape(-1, 3, 3)
         return pos[inverse], mat[inverse]
 
     # ----------------------------------------------------------------------------------------------------------------
