@@ -41,6 +41,51 @@ def _body_positions(model: mujoco.MjModel, data: mujoco.MjData, states: np.ndarr
     return out[inverse]
 
 
+def reacher_planar_kinematics(model: mujoco.MjModel) -> Callable[[np.ndarray], np.ndarray] | None:
+    """
+    Closed-form fingertip and target positions of Gymnasium's reacher.xml (a planar two-link arm on z hinges, the
+    target on x / y slides), vectorised over states: the reward is evaluated on thousands of perturbed states per MPC
+    step, and MuJoCo's kinematics one state at a time took 4 of the 22 ms of a Reacher-v5 MPC step here. ``None`` when
+    the model is not laid out that way (another XML): the caller then uses MuJoCo's kinematics.
+
+    :return: states (B, state_dim) -> positions (B, 2, 3) of [fingertip, target]
+    """
+    try:
+        b0, b1, tip, target = (model.body(n).id for n in ("body0", "body1", "fingertip", "target"))
+        joints = [model.joint(n).id for n in ("joint0", "joint1", "target_x", "target_y")]
+    except KeyError:
+        return None
+    z, x, y = np.array([0.0, 0, 1]), np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
+    layout_ok = (
+        model.nq == 4
+        and list(model.body_parentid[[b0, b1, tip, target]]) == [0, b0, b1, 0]
+        and np.all(model.body_quat[[b0, b1, tip, target]] == [1.0, 0, 0, 0])
+        and list(model.jnt_bodyid[joints]) == [b0, b1, target, target]
+        and list(model.jnt_qposadr[joints]) == [0, 1, 2, 3]
+        and np.all(model.jnt_pos[joints] == 0.0)
+        and all(np.array_equal(model.jnt_axis[j], a) for j, a in zip(joints, (z, z, x, y), strict=True))
+    )
+    if not layout_ok:
+        return None
+    p0, p1, p2, pt = (model.body_pos[b].copy() for b in (b0, b1, tip, target))
+    qpos0 = model.qpos0.copy()
+
+    def positions(states: np.ndarray) -> np.ndarray:
+        q = states[:, 1:5] - qpos0  # MuJoCo rotates / slides by qpos - qpos0 (the joints' ref)
+        c0, s0, c01, s01 = np.cos(q[:, 0]), np.sin(q[:, 0]), np.cos(q[:, 0] + q[:, 1]), np.sin(q[:, 0] + q[:, 1])
+        out = np.empty((len(states), 2, 3))
+        # fingertip = p0 + R(q0) p1 + R(q0 + q1) p2 (z rotations; the links' z offsets add up)
+        out[:, 0, 0] = p0[0] + c0 * p1[0] - s0 * p1[1] + c01 * p2[0] - s01 * p2[1]
+        out[:, 0, 1] = p0[1] + s0 * p1[0] + c0 * p1[1] + s01 * p2[0] + c01 * p2[1]
+        out[:, 0, 2] = p0[2] + p1[2] + p2[2]
+        out[:, 1, 0] = pt[0] + q[:, 2]
+        out[:, 1, 1] = pt[1] + q[:, 3]
+        out[:, 1, 2] = pt[2]
+        return out
+
+    return positions
+
+
 def state_reward_functions(env: MujocoEnv) -> tuple[StateRewardFn | None, TerminationFn]:
     """
     The built-in state-space reward and termination of an (unwrapped) env, or ``(None, never_terminates)`` if none
@@ -64,10 +109,11 @@ def state_reward_functions(env: MujocoEnv) -> tuple[StateRewardFn | None, Termin
         data = mujoco.MjData(model)
         bodies = [model.body("fingertip").id, model.body("target").id]
         dist_w, ctrl_w = float(env._reward_dist_weight), float(env._reward_control_weight)  # type: ignore[attr-defined]
+        planar = reacher_planar_kinematics(model)
 
         def reacher_reward(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
             # Reacher-v5 step(): do_simulation, then -|fingertip - target| (see the module docstring), -ctrl weight |u|^2.
-            pos = _body_positions(model, data, next_states, bodies)
+            pos = planar(next_states) if planar is not None else _body_positions(model, data, next_states, bodies)
             return -dist_w * np.linalg.norm(pos[:, 0] - pos[:, 1], axis=1) - ctrl_w * np.sum(np.square(actions), axis=1)
 
         return reacher_reward, never_terminates
