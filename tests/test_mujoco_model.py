@@ -212,8 +212,7 @@ def test_clear_errors() -> None:
 
 def test_reacher_closed_form_kinematics_match_mujoco() -> None:
     """The vectorised fingertip/target positions used by the Reacher-v5 reward equal MuJoCo's forward kinematics."""
-    import mujoco
-
+    from sb3_naf.common.kinematics import Kinematics
     from sb3_naf.dynamics.rewards import _body_positions, reacher_planar_kinematics
 
     model = gym.make("Reacher-v5").unwrapped.model  # type: ignore[attr-defined]
@@ -224,6 +223,6 @@ def test_reacher_closed_form_kinematics_match_mujoco() -> None:
     states[:, 1:3] = rng.uniform(-4, 4, size=(200, 2))
     states[:, 3:5] = rng.uniform(-0.3, 0.3, size=(200, 2))
     bodies = [model.body("fingertip").id, model.body("target").id]
-    reference = _body_positions(model, mujoco.MjData(model), states, bodies)
+    reference = _body_positions(Kinematics(model), states, bodies)
     np.testing.assert_allclose(positions(states), reference, rtol=0, atol=1e-15)
     assert reacher_planar_kinematics(gym.make("HalfCheetah-v5").unwrapped.model) is None  # type: ignore[attr-defined]

@@ -18,6 +18,8 @@ import mujoco
 import numpy as np
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
+from sb3_naf.common.kinematics import Kinematics
+
 StateRewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 TerminationFn = Callable[[np.ndarray], np.ndarray]
 
@@ -27,18 +29,10 @@ def never_terminates(next_states: np.ndarray) -> np.ndarray:
     return np.zeros(np.atleast_2d(next_states).shape[0], dtype=bool)
 
 
-def _body_positions(model: mujoco.MjModel, data: mujoco.MjData, states: np.ndarray, body_ids: list[int]) -> np.ndarray:
-    """:return: (B, K, 3) world positions of bodies by forward kinematics of each state's qpos (on ``data``)"""
-    from sb3_naf.envs.base import unique_rows
-
-    qpos, inverse = unique_rows(states[:, 1 : 1 + model.nq])  # kinematics once per distinct configuration
-    out = np.empty((len(qpos), len(body_ids), 3))
-    data_qpos, data_xpos = data.qpos, data.xpos  # views, fetched once: attribute access costs as much as the kinematics
-    for i in range(len(qpos)):
-        data_qpos[:] = qpos[i]
-        mujoco.mj_kinematics(model, data)
-        out[i] = data_xpos[body_ids]
-    return out[inverse]
+def _body_positions(kinematics: Kinematics, states: np.ndarray, body_ids: list[int]) -> np.ndarray:
+    """:return: (B, K, 3) world positions of bodies by forward kinematics of each state's qpos"""
+    qpos = states[:, 1 : 1 + kinematics.model.nq]
+    return kinematics.gather(qpos, [(kinematics.data.xpos, body_ids)])[0]
 
 
 def reacher_planar_kinematics(model: mujoco.MjModel) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -106,14 +100,14 @@ def state_reward_functions(env: MujocoEnv) -> tuple[StateRewardFn | None, Termin
     module = type(env).__module__
     model = env.model
     if name == "ReacherEnv" and module.endswith("reacher_v5"):
-        data = mujoco.MjData(model)
+        kinematics = Kinematics(model)
         bodies = [model.body("fingertip").id, model.body("target").id]
         dist_w, ctrl_w = float(env._reward_dist_weight), float(env._reward_control_weight)  # type: ignore[attr-defined]
         planar = reacher_planar_kinematics(model)
 
         def reacher_reward(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
             # Reacher-v5 step(): do_simulation, then -|fingertip - target| (see the module docstring), -ctrl weight |u|^2.
-            pos = planar(next_states) if planar is not None else _body_positions(model, data, next_states, bodies)
+            pos = planar(next_states) if planar is not None else _body_positions(kinematics, next_states, bodies)
             return -dist_w * np.linalg.norm(pos[:, 0] - pos[:, 1], axis=1) - ctrl_w * np.sum(np.square(actions), axis=1)
 
         return reacher_reward, never_terminates

@@ -25,25 +25,12 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
+from sb3_naf.common.kinematics import Kinematics
+
 ASSETS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets")
 
 #: The state layout of all state-vector functions: what ``mujoco.rollout`` takes and returns.
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
-
-def unique_rows(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """
-    Distinct rows of a batch of joint positions, for forward kinematics once per distinct configuration: the
-    finite-difference stencils of the model-based code perturb velocities and actions as often as positions, and
-    those rows share a configuration.
-
-    :param qpos: (B, nq)
-    :return: the distinct rows (U, nq) and, for each input row, its index among them (B,)
-    """
-    if len(qpos) <= 2:
-        return qpos, np.arange(len(qpos))
-    distinct, inverse = np.unique(qpos, axis=0, return_inverse=True)
-    return distinct, inverse.reshape(-1)
 
 
 class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
@@ -83,7 +70,7 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         )
         self.metadata = {**self.metadata, "render_fps": int(np.round(1.0 / self.dt))}
         # Private data for the state-vector functions, so they never disturb the simulation being stepped.
-        self._kin_data = mujoco.MjData(self.model)
+        self._kinematics = Kinematics(self.model)
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
         # Offsets of qpos / qvel in a state vector (layout: time, qpos, qvel, act, ...).
         self._qpos_slice = slice(1, 1 + self.model.nq)
@@ -132,14 +119,8 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         :param site_ids: K site ids
         :return: (B, K, 3)
         """
-        qpos, inverse = unique_rows(self.state_qpos(np.atleast_2d(states)))
-        out = np.empty((qpos.shape[0], len(site_ids), 3))
-        data_qpos, data_site_xpos = self._kin_data.qpos, self._kin_data.site_xpos  # views, fetched once
-        for i in range(qpos.shape[0]):
-            data_qpos[:] = qpos[i]
-            mujoco.mj_kinematics(self.model, self._kin_data)
-            out[i] = data_site_xpos[site_ids]
-        return out[inverse]
+        kin = self._kinematics
+        return kin.gather(self.state_qpos(np.atleast_2d(states)), [(kin.data.site_xpos, site_ids)])[0]
 
     def body_frames(self, states: np.ndarray, body_ids: list[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
@@ -149,16 +130,9 @@ class NAFMujocoEnv(MujocoEnv, utils.EzPickle):
         :param body_ids: K body ids
         :return: positions (B, K, 3) and rotation matrices (B, K, 3, 3)
         """
-        qpos, inverse = unique_rows(self.state_qpos(np.atleast_2d(states)))
-        pos = np.empty((qpos.shape[0], len(body_ids), 3))
-        mat = np.empty((qpos.shape[0], len(body_ids), 3, 3))
-        data_qpos, data_xpos, data_xmat = self._kin_data.qpos, self._kin_data.xpos, self._kin_data.xmat
-        for i in range(qpos.shape[0]):
-            data_qpos[:] = qpos[i]
-            mujoco.mj_kinematics(self.model, self._kin_data)
-            pos[i] = data_xpos[body_ids]
-            mat[i] = data_xmat[body_ids].reshape(-1, 3, 3)
-        return pos[inverse], mat[inverse]
+        kin = self._kinematics
+        pos, mat = kin.gather(self.state_qpos(np.atleast_2d(states)), [(kin.data.xpos, body_ids), (kin.data.xmat, body_ids)])
+        return pos, mat.reshape(*mat.shape[:2], 3, 3)
 
     # ----------------------------------------------------------------------------------------------------------------
     # The functions subclasses define
