@@ -4,12 +4,12 @@ NAF's replay buffer)."""
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3 import HerReplayBuffer
+from stable_baselines3 import TD3, HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_naf import NAF
 from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
@@ -130,7 +130,7 @@ def test_callback_with_true_mpc_on_reacher(small_kwargs: dict) -> None:
 
 def test_callback_setup_errors(small_kwargs: dict) -> None:
     with pytest.raises(ValueError, match="mpc_fraction"):
-        MPCEpisodeCallback(1.0)
+        MPCEpisodeCallback(1.5)
     kwargs = {**small_kwargs, "learning_starts": 1}
     fixed = lambda env: ConstantController(np.zeros(2, np.float32))  # noqa: E731
     with pytest.raises(ValueError, match="n_envs=1"):
@@ -147,6 +147,104 @@ def test_callback_setup_errors(small_kwargs: dict) -> None:
             replay_buffer_kwargs={"handle_timeout_termination": False},
             **kwargs,
         ).learn(10, callback=MPCEpisodeCallback(0.5, fixed))
+
+
+@pytest.mark.parametrize("train_on_mpc_steps", [True, False])
+def test_callback_trains_on_injected_mpc_steps(small_kwargs: dict, train_on_mpc_steps: bool) -> None:
+    """x < 1: the gradient steps for injected MPC steps follow train_freq / gradient_steps (fractions carried)."""
+    kwargs = {**small_kwargs, "learning_starts": 10, "train_freq": 4, "gradient_steps": 1}
+    callback = MPCEpisodeCallback(
+        0.5, lambda env: ConstantController(np.zeros(2, np.float32)), train_on_mpc_steps=train_on_mpc_steps
+    )
+    model = NAF("MlpPolicy", "Reacher-v5", seed=0, **kwargs)
+    model.learn(100, callback=callback)
+    assert callback.n_mpc_timesteps == 100
+    # Two 50-step MPC episodes at one update per 4 steps: 12.5 -> 12, then 12.5 + 0.5 carried -> 13.
+    assert callback.n_mpc_gradient_steps == (25 if train_on_mpc_steps else 0)
+    # SB3's own: one update per 4-step rollout after learning_starts (rollouts ending at 12, 16, ..., 100).
+    assert model._n_updates == 23 + callback.n_mpc_gradient_steps
+    assert callback.total_timesteps == 200
+
+
+def test_mpc_one_collects_every_episode_with_the_controller(small_kwargs: dict) -> None:
+    """MPC-1 on InvertedPendulum-v5 (bounds [-3, 3]): every action NAF takes and stores is the controller's."""
+    action = np.array([2.4], dtype=np.float32)
+    controllers: list[ConstantController] = []
+
+    def factory(env: gym.Env) -> ConstantController:
+        controllers.append(ConstantController(action))
+        return controllers[-1]
+
+    callback = MPCEpisodeCallback(1.0, controller_factory=factory)
+    model = NAF("MlpPolicy", "InvertedPendulum-v5", seed=0, **{**small_kwargs, "learning_starts": 10})
+    model.learn(80, callback=callback)
+    buffer = model.replay_buffer
+    n = buffer.size()
+    # The MPC steps are the algorithm's samples: all of them, in num_timesteps, none of mu's.
+    assert n == model.num_timesteps == callback.n_mpc_timesteps == callback.total_timesteps == 80
+    np.testing.assert_allclose(buffer.actions[:n, 0, 0], 0.8)  # 2.4 in [-3, 3] is 0.8 in [-1, 1]
+    assert callback.n_agent_episodes == 0
+    assert callback.n_mpc_episodes == buffer.dones[:n, 0].sum() >= 2
+    assert np.all(buffer.timeouts[:n, 0] == 0)  # the pole falls: terminations
+    assert len(controllers) == 1 and controllers[0].resets == 1 + callback.n_mpc_episodes
+    # Returns: Monitor's episodes (the training env's own) are the MPC episodes.
+    np.testing.assert_allclose(list(callback.mpc_returns), [info["r"] for info in model.ep_info_buffer], rtol=1e-5)
+    assert model._n_updates > 0  # NAF trained on them (SB3's loop, I updates per step after learning_starts)
+    # The behaviour policy is NAF's again after the run: mu + noise, not the controller.
+    assert model.behavior_policy is None
+    model.learn(20, reset_num_timesteps=False)
+    assert not np.allclose(model.replay_buffer.actions[n : n + 20, 0, 0], 0.8)
+
+
+@pytest.mark.parametrize("setting", ["two_envs_nstep", "her"])
+def test_mpc_one_with_vector_envs_and_any_buffer(small_kwargs: dict, setting: str) -> None:
+    """MPC-1 goes through SB3's own storage, so n_envs > 1, n-step and HER buffers work (x < 1 refuses them)."""
+    kwargs = {**small_kwargs, "learning_starts": 5}
+    if setting == "her":
+        env = BitFlippingEnv(n_bits=4, continuous=True, max_steps=4)
+        action = np.full(4, 0.5, dtype=np.float32)
+        model = NAF("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, seed=0, **kwargs)
+    else:
+        action = np.array([0.1, -0.1], dtype=np.float32)
+        model = NAF("MlpPolicy", make_vec_env("Reacher-v5", n_envs=2, seed=0), n_steps=3, seed=0, **kwargs)
+    callback = MPCEpisodeCallback(1.0, controller_factory=lambda env: ConstantController(action))
+    model.learn(40, callback=callback)
+    n_envs = model.n_envs
+    assert len(callback.controllers) == n_envs
+    n = model.replay_buffer.size()
+    assert n * n_envs == model.num_timesteps == callback.n_mpc_timesteps == 40
+    scaled = model.policy.scale_action(action)
+    np.testing.assert_allclose(model.replay_buffer.actions[:n], np.broadcast_to(scaled, (n, n_envs, len(action))))
+    assert model._n_updates > 0
+
+
+def test_behavior_policy_is_not_saved(small_kwargs: dict, tmp_path) -> None:
+    model = NAF("MlpPolicy", "Reacher-v5", **small_kwargs)
+    model.behavior_policy = ConstantController(np.zeros(2, np.float32))
+    model.save(tmp_path / "naf")
+    assert NAF.load(tmp_path / "naf").behavior_policy is None
+
+
+def test_mpc_one_with_true_mpc_on_reacher(small_kwargs: dict) -> None:
+    callback = MPCEpisodeCallback(1.0, controller_factory=default_mpc_factory(horizon=5, fd_method="forward"))
+    model = NAF("MlpPolicy", "Reacher-v5", seed=0, **{**small_kwargs, "learning_starts": 10})
+    model.learn(50, callback=callback)
+    assert callback.n_mpc_episodes == 1 and model.num_timesteps == 50
+    assert callback.mpc_returns[0] > -20.0  # a random-action Reacher episode returns about -43
+    assert model._n_updates > 0
+
+
+def test_mpc_one_setup_errors(small_kwargs: dict) -> None:
+    fixed = lambda env: ConstantController(np.zeros(2, np.float32))  # noqa: E731
+    td3 = TD3("MlpPolicy", "Reacher-v5", learning_starts=1, batch_size=8)
+    with pytest.raises(TypeError, match="behavior_policy"):
+        td3.learn(10, callback=MPCEpisodeCallback(1.0, fixed))
+    subproc = SubprocVecEnv([lambda: gym.make("Reacher-v5")])
+    try:
+        with pytest.raises(TypeError, match="DummyVecEnv"):
+            NAF("MlpPolicy", subproc, **small_kwargs).learn(10, callback=MPCEpisodeCallback(1.0, fixed))
+    finally:
+        subproc.close()
 
 
 def test_mpc_falls_back_to_the_last_plan_when_the_backward_pass_fails() -> None:

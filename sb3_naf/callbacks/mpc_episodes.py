@@ -1,6 +1,8 @@
 """
 MPC episodes mixed into NAF's replay data (the paper's "MPC-x", appendix 1.5 and Algorithm 2): a fraction x of all
-episodes comes from an MPC controller on the true simulator, run on a private copy of the training env.
+episodes comes from an MPC controller on the true simulator. For x < 1 they run on a private copy of the training env
+beside the algorithm's own episodes; for x = 1 (MPC-1) every episode is an MPC episode, collected by NAF's own loop
+on the training env with the controller as its behaviour policy.
 """
 
 import dataclasses
@@ -13,7 +15,8 @@ import numpy as np
 from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 ControllerFactory = Callable[[gym.Env], Any]
 
@@ -32,6 +35,45 @@ def default_mpc_factory(horizon: int = 20, iterations: int = 1, **model_kwargs: 
     return factory
 
 
+def _in_process_envs(env: VecEnv) -> list[gym.Env]:
+    """The envs of the DummyVecEnv under ``env``'s VecEnv wrappers (MPC-1 controllers read their simulator state)."""
+    inner: Any = env
+    while not isinstance(inner, DummyVecEnv):
+        if not hasattr(inner, "venv"):
+            raise TypeError(
+                f"MPCEpisodeCallback(mpc_fraction=1) runs MPC on the training envs and reads their simulator state "
+                f"in-process: {type(inner).__name__} is not supported (use a DummyVecEnv)"
+            )
+        inner = inner.venv
+    return list(inner.envs)
+
+
+class _ControllerPool:
+    """One controller per training env, as one SB3-style policy over the VecEnv (NAF's ``behavior_policy``)."""
+
+    def __init__(self, controllers: list[Any]) -> None:
+        self.controllers = controllers
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """:param observation: (n_envs, ...) or a dict of such :return: actions (n_envs, m) in env units"""
+        actions = []
+        for i, controller in enumerate(self.controllers):
+            obs_i = (
+                {key: value[i] for key, value in observation.items()}
+                if isinstance(observation, dict)
+                else np.asarray(observation)[i]
+            )
+            action, _ = controller.predict(obs_i, episode_start=np.array([False]))
+            actions.append(np.asarray(action, dtype=np.float32).reshape(-1))
+        return np.stack(actions), None
+
+
 def _training_env_spec(env: VecEnv) -> gym.envs.registration.EnvSpec:
     """The Gymnasium spec of the (first) training env, without the wrappers added after ``gym.make`` (SB3's Monitor)."""
     spec = env.get_attr("spec")[0]
@@ -42,21 +84,35 @@ def _training_env_spec(env: VecEnv) -> gym.envs.registration.EnvSpec:
 
 class MPCEpisodeCallback(BaseCallback):
     """
-    Makes a fraction ``mpc_fraction`` of all episodes MPC episodes and adds their transitions to the algorithm's
-    replay buffer the way SB3 stores its own: raw observations, actions scaled to [-1, 1], raw rewards, timeouts
-    marked ``TimeLimit.truncated`` (so they are not terminations).
+    Makes a fraction ``mpc_fraction`` of all episodes MPC episodes (the paper's MPC-x) and adds their transitions to
+    the algorithm's replay buffer the way SB3 stores its own: raw observations, actions scaled to [-1, 1], raw
+    rewards, timeouts marked ``TimeLimit.truncated`` (so they are not terminations).
 
-    After each episode of the algorithm ends, MPC episodes are run on a private copy of the training env (made from
-    its Gymnasium spec, seeded from ``seed``) until MPC episodes / all episodes >= ``mpc_fraction``; they are written
-    at that episode boundary, so one-step and n-step buffers stay consistent. MPC steps are real environment samples
-    but not counted in ``num_timesteps``: they are logged as ``mpc/timesteps`` (with ``mpc/episodes``,
-    ``mpc/ep_rew_mean``) so that benchmarks can charge them to the sample budget.
+    - **x < 1**: after each episode of the algorithm ends, MPC episodes are run on a private copy of the training env
+      (made from its Gymnasium spec, seeded from ``seed``) until MPC episodes / all episodes >= x; they are written at
+      that episode boundary, so one-step and n-step buffers stay consistent, and (``train_on_mpc_steps``) the
+      algorithm then does the gradient steps it would have done for as many steps of its own (Algorithm 2 updates I
+      times per step of every episode, MPC or not). MPC steps are real environment samples but not counted in
+      ``num_timesteps``. Works with any SB3 off-policy algorithm (NAF, TD3, SAC, DDPG), ``n_envs=1``,
+      ``ReplayBuffer`` / ``NStepReplayBuffer``.
+    - **x = 1** (MPC-1): there are no episodes of the algorithm, so the training envs themselves are the MPC envs:
+      NAF collects with one controller per env as its ``behavior_policy`` (instead of ``mu + noise``, from the first
+      step), so SB3's own loop stores the transitions and trains on them, every buffer type works (n-step, HER), and
+      ``num_timesteps`` counts the MPC steps (``learn(total_timesteps)`` is the MPC sample budget). Needs NAF and
+      in-process envs (a DummyVecEnv); ``seed`` is not used (the training envs are seeded by the algorithm).
 
-    :param mpc_fraction: x in [0, 1): the fraction of all episodes that are MPC episodes (MPC-0.5: one MPC episode per
-        episode of the algorithm). x = 1 would leave no episodes of the algorithm, which a callback cannot arrange.
-    :param controller_factory: private env -> controller with ``reset()`` and SB3-style ``predict(obs)`` (env
-        units); default :func:`default_mpc_factory` (iLQG MPC on the true MuJoCo model)
-    :param seed: seed of the private env's first reset (default: the algorithm's seed, or 0)
+    Logged: ``mpc/episodes``, ``mpc/timesteps`` (MPC steps), ``mpc/ep_rew_mean`` (last 100 MPC episodes) and
+    ``mpc/total_timesteps`` (all real env samples, the algorithm's and MPC's: what benchmarks charge to the budget).
+
+    :param mpc_fraction: x in [0, 1]: the fraction of all episodes that are MPC episodes (MPC-0.5: one MPC episode per
+        episode of the algorithm; MPC-1: only MPC episodes)
+    :param controller_factory: env -> controller with ``reset()`` and SB3-style ``predict(obs)`` (env units); default
+        :func:`default_mpc_factory` (iLQG MPC on the true MuJoCo model). Called once with the private env (x < 1) or
+        once per training env (x = 1).
+    :param seed: seed of the private env's first reset (x < 1; default: the algorithm's seed, or 0)
+    :param train_on_mpc_steps: x < 1: do the algorithm's gradient steps for the injected MPC steps (as for its own
+        steps, per its ``train_freq`` / ``gradient_steps``) once ``learning_starts`` is passed; ``False`` trains only
+        per step of the algorithm. (x = 1: SB3's loop trains per MPC step.)
     :param verbose: 1 prints one line per MPC episode
     """
 
@@ -65,22 +121,43 @@ class MPCEpisodeCallback(BaseCallback):
         mpc_fraction: float,
         controller_factory: ControllerFactory | None = None,
         seed: int | None = None,
+        train_on_mpc_steps: bool = True,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        if not 0.0 <= mpc_fraction < 1.0:
-            raise ValueError(f"mpc_fraction must be in [0, 1), got {mpc_fraction}")
+        if not 0.0 <= mpc_fraction <= 1.0:
+            raise ValueError(f"mpc_fraction must be in [0, 1], got {mpc_fraction}")
         self.mpc_fraction = float(mpc_fraction)
         self.controller_factory = controller_factory or default_mpc_factory()
         self.seed = seed
+        self.train_on_mpc_steps = train_on_mpc_steps
         self.env: gym.Env | None = None
+        #: the controller of the private env (x < 1), or the first training env's (x = 1)
         self.controller: Any = None
+        #: x = 1: one controller per training env
+        self.controllers: list[Any] = []
         self.n_agent_episodes = 0
         self.n_mpc_episodes = 0
         self.n_mpc_timesteps = 0
+        #: gradient steps done for injected MPC steps (x < 1)
+        self.n_mpc_gradient_steps = 0
         self.mpc_returns: deque[float] = deque(maxlen=100)
         self._episode_ended = False
         self._first_reset = True
+        self._gradient_step_debt = 0.0
+        self._running_returns: np.ndarray | None = None
+
+    @property
+    def mpc_only(self) -> bool:
+        """True for MPC-1 (x = 1): every episode is an MPC episode, collected on the training envs."""
+        return self.mpc_fraction == 1.0
+
+    @property
+    def total_timesteps(self) -> int:
+        """All real env samples so far: the algorithm's steps and the MPC steps (the same count for x = 1)."""
+        model = getattr(self, "model", None)  # set by init_callback
+        steps = model.num_timesteps if model is not None else 0
+        return steps if self.mpc_only else steps + self.n_mpc_timesteps
 
     def _init_callback(self) -> None:
         model = self.model
@@ -88,6 +165,9 @@ class MPCEpisodeCallback(BaseCallback):
             raise TypeError(
                 f"MPCEpisodeCallback needs an off-policy algorithm with a replay buffer, got {type(model).__name__}"
             )
+        if self.mpc_only:
+            self._init_mpc_only()
+            return
         buffer = model.replay_buffer
         # Only a flat (or n-step) ReplayBuffer can take whole episodes written at an episode boundary: HER keeps its own
         # episode bookkeeping per env, and optimize_memory_usage stores next_obs as the following row.
@@ -110,23 +190,87 @@ class MPCEpisodeCallback(BaseCallback):
         if self.seed is None:
             self.seed = model.seed if model.seed is not None else 0
 
+    def _init_mpc_only(self) -> None:
+        """MPC-1: one controller per training env, installed as NAF's behaviour policy for the run."""
+        if not hasattr(self.model, "behavior_policy"):
+            raise TypeError(
+                "MPCEpisodeCallback(mpc_fraction=1) collects every episode with the controller as the algorithm's "
+                f"behavior_policy, which sb3_naf.NAF has and {type(self.model).__name__} has not: use mpc_fraction < 1"
+            )
+        training_env = self.model.get_env()
+        assert training_env is not None
+        envs = _in_process_envs(training_env)
+        self.controllers = [self.controller_factory(env) for env in envs]
+        self.controller = self.controllers[0]
+        self._running_returns = np.zeros(len(envs))
+
+    def _on_training_start(self) -> None:
+        if self.mpc_only:
+            for controller in self.controllers:
+                controller.reset()
+            self.model.behavior_policy = _ControllerPool(self.controllers)  # type: ignore[attr-defined]
+
     def _on_step(self) -> bool:
+        if self.mpc_only:
+            self._count_mpc_step()
+            return True
         # on_step runs before SB3 stores the transition: remember the boundary, inject at the end of the rollout.
         if np.any(self.locals["dones"]):
             self.n_agent_episodes += int(np.sum(self.locals["dones"]))
             self._episode_ended = True
         return True
 
+    def _count_mpc_step(self) -> None:
+        """MPC-1: count the step SB3 just took with the controllers; a finished episode resets its controller."""
+        assert self._running_returns is not None
+        dones, rewards, infos = self.locals["dones"], self.locals["rewards"], self.locals["infos"]
+        self.n_mpc_timesteps += len(dones)
+        self._running_returns += rewards
+        for i in np.flatnonzero(dones):
+            # Monitor's return is the raw one (the rewards seen here are normalised under VecNormalize).
+            episode = infos[i].get("episode")
+            self.mpc_returns.append(float(episode["r"]) if episode is not None else float(self._running_returns[i]))
+            self._running_returns[i] = 0.0
+            self.n_mpc_episodes += 1
+            self.controllers[i].reset()
+            if self.verbose >= 1:
+                print(f"MPC episode {self.n_mpc_episodes}: return {self.mpc_returns[-1]:.3f}")
+
     def _on_rollout_end(self) -> None:
-        if not self._episode_ended:
-            return
-        self._episode_ended = False
-        while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes):
-            self.run_episode()
+        if not self.mpc_only and self._episode_ended:
+            self._episode_ended = False
+            n_steps, n_episodes = self.n_mpc_timesteps, self.n_mpc_episodes
+            while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes):
+                self.run_episode()
+            if self.train_on_mpc_steps:
+                self._train_on_mpc_steps(self.n_mpc_timesteps - n_steps, self.n_mpc_episodes - n_episodes)
         self.logger.record("mpc/episodes", self.n_mpc_episodes)
         self.logger.record("mpc/timesteps", self.n_mpc_timesteps)
+        self.logger.record("mpc/total_timesteps", self.total_timesteps)
         if self.mpc_returns:
             self.logger.record("mpc/ep_rew_mean", float(np.mean(self.mpc_returns)))
+
+    def _train_on_mpc_steps(self, n_steps: int, n_episodes: int) -> None:
+        """
+        The gradient steps the algorithm does for ``n_steps`` steps (``n_episodes`` episodes) of its own, by its
+        ``train_freq`` and ``gradient_steps`` (fractions carried over), once past ``learning_starts`` as in SB3.
+        """
+        model = self.model
+        assert isinstance(model, OffPolicyAlgorithm)
+        if n_steps == 0 or model.num_timesteps <= model.learning_starts:
+            return
+        if model.gradient_steps < 0:  # SB3: as many gradient steps as env steps collected
+            self._gradient_step_debt += n_steps
+        else:
+            train_freq = model.train_freq
+            assert isinstance(train_freq, TrainFreq)  # SB3 converts int / tuple in _setup_model
+            units = n_steps if train_freq.unit == TrainFrequencyUnit.STEP else n_episodes
+            self._gradient_step_debt += units * model.gradient_steps / train_freq.frequency
+        gradient_steps = int(self._gradient_step_debt)
+        self._gradient_step_debt -= gradient_steps
+        if gradient_steps > 0:
+            model.train(gradient_steps=gradient_steps, batch_size=model.batch_size)
+            self.n_mpc_gradient_steps += gradient_steps
 
     def run_episode(self) -> float:
         """Run one MPC episode on the private env and write it into the replay buffer. :return: its return"""
@@ -165,5 +309,7 @@ class MPCEpisodeCallback(BaseCallback):
         return total
 
     def _on_training_end(self) -> None:
+        if self.mpc_only:
+            self.model.behavior_policy = None  # type: ignore[attr-defined]
         if self.env is not None:
             self.env.close()

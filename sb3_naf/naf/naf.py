@@ -173,6 +173,10 @@ class NAF(OffPolicyAlgorithm):
         self.max_grad_norm = max_grad_norm
         self.mu_penalty_coef = mu_penalty_coef
         self.mu_penalty_threshold = mu_penalty_threshold
+        #: While set, this SB3-style policy (``predict(obs, state, episode_start, deterministic)`` -> env-unit actions
+        #: of shape (n_envs, m)) acts instead of ``mu + noise`` and NAF learns off-policy from its episodes: the hook
+        #: behind ``MPCEpisodeCallback(mpc_fraction=1)`` (MPC-1). Not saved.
+        self.behavior_policy: Any = None
 
         if _init_setup_model:
             self._setup_model()
@@ -277,6 +281,8 @@ class NAF(OffPolicyAlgorithm):
         :param n_envs: number of environments
         :return: the action for the env (in its bounds) and the scaled action stored in the buffer
         """
+        if self.behavior_policy is not None:
+            return self._behavior_action(n_envs)
         if self.num_timesteps < learning_starts:
             return super()._sample_action(learning_starts, action_noise, n_envs)
         assert self._last_obs is not None, "self._last_obs was not set"
@@ -300,6 +306,26 @@ class NAF(OffPolicyAlgorithm):
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         if precision_noises:
             self._log_exploration(precision_noises)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _behavior_action(self, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The action of :attr:`behavior_policy` for the current observations, in place of ``mu + noise`` (also before
+        ``learning_starts``: its episodes are the data). It sees the original observations when a VecNormalize is
+        used, as it acts in the env's own units.
+
+        :return: the action for the env, (n_envs, m), clipped to its bounds, and the scaled action stored in the
+            buffer, (n_envs, m) in [-1, 1]
+        """
+        obs = self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
+        assert obs is not None, "self._last_obs was not set"
+        actions, _ = self.behavior_policy.predict(obs, deterministic=True)
+        action_shape = tuple(self.action_space.shape)  # type: ignore[arg-type]
+        actions = np.asarray(actions, dtype=np.float32).reshape((n_envs, *action_shape))
+        if not np.all(np.isfinite(actions)):
+            raise ValueError(f"behavior_policy returned a non-finite action: {actions}")
+        # SB3's storage: the action taken, scaled to [-1, 1] (out-of-bounds actions are clipped, as the env would).
+        scaled_action = np.clip(self.policy.scale_action(actions), -1.0, 1.0)
         return self.policy.unscale_action(scaled_action), scaled_action
 
     def _log_exploration(self, noises: list[PrecisionOUNoise]) -> None:
@@ -449,6 +475,7 @@ class NAF(OffPolicyAlgorithm):
             "_params",
             "_target_params",
             "_seeded_noise_ids",
+            "behavior_policy",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
