@@ -49,6 +49,7 @@ benchmarks: $(STAMP)
 	$(PY) benchmarks/exploration.py
 	$(PY) benchmarks/domains.py
 	$(PY) benchmarks/mpc.py
+	$(PY) benchmarks/mpc_mixing.py --samples 30000
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

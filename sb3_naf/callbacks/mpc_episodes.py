@@ -21,16 +21,24 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 ControllerFactory = Callable[[gym.Env], Any]
 
 
-def default_mpc_factory(horizon: int = 20, iterations: int = 1, **model_kwargs: Any) -> ControllerFactory:
+def default_mpc_factory(
+    horizon: int = 20, iterations: int = 1, ilqg_kwargs: dict[str, Any] | None = None, **model_kwargs: Any
+) -> ControllerFactory:
     """
-    :return: a factory env -> ``MPCController(MujocoModel(env, **model_kwargs), env, horizon, iterations)``
+    :param horizon: MPC horizon H in env steps
+    :param iterations: iLQG iterations per control step
+    :param ilqg_kwargs: more :class:`~sb3_naf.control.ILQG` arguments (e.g. ``alphas``, the line-search step sizes)
+    :param model_kwargs: :class:`~sb3_naf.dynamics.MujocoModel` arguments (``nthread``, ``fd_method``, ...)
+    :return: a factory env -> ``MPCController(MujocoModel(env, **model_kwargs), env, horizon, iterations, ...)``
     """
 
     def factory(env: gym.Env) -> Any:
         from sb3_naf.control.mpc import MPCController
         from sb3_naf.dynamics.mujoco_model import MujocoModel
 
-        return MPCController(MujocoModel(env, **model_kwargs), env, horizon=horizon, iterations=iterations)
+        return MPCController(
+            MujocoModel(env, **model_kwargs), env, horizon=horizon, iterations=iterations, ilqg_kwargs=ilqg_kwargs
+        )
 
     return factory
 
