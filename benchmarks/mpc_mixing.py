@@ -58,6 +58,7 @@ def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, p
     import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
 
     from sb3_naf import NAF
     from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
@@ -72,7 +73,7 @@ def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, p
             horizon=args.horizon, iterations=args.iterations, ilqg_kwargs={"alphas": alphas}, fd_method="forward"
         )
         mpc = MPCEpisodeCallback(fraction, factory, seed=seed + 10_000)
-    eval_env = gym.make(env_id)
+    eval_env = Monitor(gym.make(env_id))
     eval_env.reset(seed=seed + 20_000)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()

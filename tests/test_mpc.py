@@ -9,7 +9,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_naf import NAF
 from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
@@ -216,6 +216,22 @@ def test_mpc_one_with_vector_envs_and_any_buffer(small_kwargs: dict, setting: st
     scaled = model.policy.scale_action(action)
     np.testing.assert_allclose(model.replay_buffer.actions[:n], np.broadcast_to(scaled, (n, n_envs, len(action))))
     assert model._n_updates > 0
+
+
+def test_mpc_one_controllers_see_raw_observations_under_vecnormalize(small_kwargs: dict) -> None:
+    """Controllers act in env units: under VecNormalize they get the original observations, the ones SB3 stores."""
+    seen: list[np.ndarray] = []
+
+    class Recording(ConstantController):
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            seen.append(np.array(obs))
+            return super().predict(obs)
+
+    env = VecNormalize(make_vec_env("Reacher-v5", n_envs=1, seed=0))
+    model = NAF("MlpPolicy", env, seed=0, **{**small_kwargs, "learning_starts": 5})
+    model.learn(20, callback=MPCEpisodeCallback(1.0, lambda env: Recording(np.zeros(2, np.float32))))
+    np.testing.assert_allclose(np.array(seen), model.replay_buffer.observations[:20, 0], rtol=1e-6)
+    assert not np.allclose(np.array(seen), env.normalize_obs(np.array(seen)))
 
 
 def test_behavior_policy_is_not_saved(small_kwargs: dict, tmp_path) -> None:
