@@ -1,6 +1,8 @@
 """MPCController (iLQG in receding-horizon mode on the true model) and MPCEpisodeCallback (MPC-x episodes in
 NAF's replay buffer)."""
 
+from collections.abc import Callable
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -73,15 +75,20 @@ class ConstantController:
         return self.action.copy(), None
 
 
-def test_callback_injects_mpc_episodes_with_sb3_storage(small_kwargs: dict) -> None:
-    """InvertedPendulum-v5: bounds [-3, 3] (scaling is visible), terminations (not timeouts) when the pole falls."""
-    action = np.array([2.4], dtype=np.float32)
+def constant_factory(action: np.ndarray) -> tuple[Callable[[gym.Env], ConstantController], list[ConstantController]]:
+    """A controller factory of ConstantController(action), and the list of the controllers it made."""
     controllers: list[ConstantController] = []
 
     def factory(env: gym.Env) -> ConstantController:
         controllers.append(ConstantController(action))
         return controllers[-1]
 
+    return factory, controllers
+
+
+def test_callback_injects_mpc_episodes_with_sb3_storage(small_kwargs: dict) -> None:
+    """InvertedPendulum-v5: bounds [-3, 3] (scaling is visible), terminations (not timeouts) when the pole falls."""
+    factory, controllers = constant_factory(np.array([2.4], dtype=np.float32))
     callback = MPCEpisodeCallback(0.5, controller_factory=factory, seed=3)
     model = NAF("MlpPolicy", "InvertedPendulum-v5", seed=0, **{**small_kwargs, "learning_starts": 10})
     model.learn(60, callback=callback)
@@ -168,13 +175,7 @@ def test_callback_trains_on_injected_mpc_steps(small_kwargs: dict, train_on_mpc_
 
 def test_mpc_one_collects_every_episode_with_the_controller(small_kwargs: dict) -> None:
     """MPC-1 on InvertedPendulum-v5 (bounds [-3, 3]): every action NAF takes and stores is the controller's."""
-    action = np.array([2.4], dtype=np.float32)
-    controllers: list[ConstantController] = []
-
-    def factory(env: gym.Env) -> ConstantController:
-        controllers.append(ConstantController(action))
-        return controllers[-1]
-
+    factory, controllers = constant_factory(np.array([2.4], dtype=np.float32))
     callback = MPCEpisodeCallback(1.0, controller_factory=factory)
     model = NAF("MlpPolicy", "InvertedPendulum-v5", seed=0, **{**small_kwargs, "learning_starts": 10})
     model.learn(80, callback=callback)
