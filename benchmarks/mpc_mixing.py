@@ -48,12 +48,28 @@ def naf_kwargs(env_id: str) -> dict[str, Any]:
     return kwargs
 
 
-def run_path(run_dir: str, env_id: str, fraction: float, seed: int) -> str:
-    return os.path.join(run_dir, f"{env_id.replace('/', '_')}_mpc{fraction:g}_seed{seed}.csv")
+def run_path(run_dir: str, env_id: str, fraction: float, noise: float, seed: int) -> str:
+    noise_tag = f"_c{noise:g}" if noise > 0 else ""
+    return os.path.join(run_dir, f"{env_id.replace('/', '_')}_mpc{fraction:g}{noise_tag}_seed{seed}.csv")
 
 
-def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, path: str) -> str:
-    """One NAF run with MPC-``fraction``, evaluated every ``args.eval_every`` real samples; rows written to ``path``."""
+def label(fraction: float, noise: float) -> str:
+    if fraction == 0:
+        return "NAF"
+    return f"NAF MPC-{fraction:g}" + (f", c = {noise:g}" if noise > 0 else "")
+
+
+def configs(args: argparse.Namespace) -> list[tuple[float, float]]:
+    """(x, c) pairs: plain NAF once, every x > 0 with every MPC noise scale c."""
+    pairs = [(x, c) for x in args.fractions if x > 0 for c in args.mpc_noise]
+    return ([(0.0, 0.0)] if 0.0 in args.fractions else []) + pairs
+
+
+def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argparse.Namespace, path: str) -> str:
+    """
+    One NAF run with MPC-``fraction`` (Eq. (2) noise scale ``noise`` in the MPC episodes), evaluated every
+    ``args.eval_every`` real samples; rows written to ``path``.
+    """
     import gymnasium as gym
     import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
@@ -70,7 +86,12 @@ def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, p
     if fraction > 0:
         # The same controller as benchmarks/mpc.py (forward differences, line search over --alphas step sizes).
         factory = default_mpc_factory(
-            horizon=args.horizon, iterations=args.iterations, ilqg_kwargs={"alphas": alphas}, fd_method="forward"
+            horizon=args.horizon,
+            iterations=args.iterations,
+            noise_scale=noise,
+            seed=seed + 30_000,
+            ilqg_kwargs={"alphas": alphas},
+            fd_method="forward",
         )
         mpc = MPCEpisodeCallback(fraction, factory, seed=seed + 10_000)
     eval_env = Monitor(gym.make(env_id))
@@ -104,7 +125,7 @@ def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, p
                         "wall_s": time.perf_counter() - start,
                     }
                 )
-                print(f"{env_id} MPC-{fraction:g} seed {seed}: {rows[-1]}", flush=True)
+                print(f"{env_id} {label(fraction, noise)} seed {seed}: {rows[-1]}", flush=True)
                 self.next_eval += args.eval_every
 
         def _on_step(self) -> bool:
@@ -118,7 +139,7 @@ def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, p
     model.learn(args.samples, callback=callbacks)
     if mpc is not None and mpc.controller is not None:
         failures = sum(getattr(c, "n_failures", 0) for c in (mpc.controllers or [mpc.controller]))
-        print(f"{env_id} MPC-{fraction:g} seed {seed}: {failures} failed backward passes", flush=True)
+        print(f"{env_id} {label(fraction, noise)} seed {seed}: {failures} failed backward passes", flush=True)
     with open(path, "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=FIELDS)
         writer.writeheader()
@@ -126,16 +147,17 @@ def run_one(env_id: str, fraction: float, seed: int, args: argparse.Namespace, p
     return path
 
 
-def load_runs(run_dir: str, env_id: str, fractions: list[float], seeds: list[int]) -> dict[float, list[list[dict]]]:
-    runs: dict[float, list[list[dict]]] = {}
-    for fraction in fractions:
+def load_runs(run_dir: str, env_id: str, pairs: list[tuple[float, float]], seeds: list[int]) -> dict:
+    """:return: (x, c) -> one list of evaluation rows per seed found"""
+    runs: dict[tuple[float, float], list[list[dict]]] = {}
+    for fraction, noise in pairs:
         for seed in seeds:
-            path = run_path(run_dir, env_id, fraction, seed)
+            path = run_path(run_dir, env_id, fraction, noise, seed)
             if os.path.exists(path):
                 with open(path) as file:
                     rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(file)]
                 if rows:
-                    runs.setdefault(fraction, []).append(rows)
+                    runs.setdefault((fraction, noise), []).append(rows)
     return runs
 
 
@@ -153,12 +175,12 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = load_runs(run_dir, args.env, args.fractions, args.seeds)
-    base = runs.get(0.0)
+    runs = load_runs(run_dir, args.env, configs(args), args.seeds)
+    base = runs.get((0.0, 0.0))
     base_final = float(np.mean([r[-1]["eval_mean"] for r in base])) if base else float("nan")
     rows, records = [], []
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for fraction, seed_runs in sorted(runs.items()):
+    for (fraction, noise), seed_runs in sorted(runs.items()):
         n = min(len(r) for r in seed_runs)
         samples = np.array([row["samples"] for row in seed_runs[0][:n]])
         curves = np.array([[row["eval_mean"] for row in r[:n]] for r in seed_runs])
@@ -170,6 +192,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         walls = [r[-1]["wall_s"] for r in seed_runs]
         record = {
             "mpc_fraction": fraction,
+            "mpc_noise_scale": noise,
             "seeds": len(seed_runs),
             "samples": int(samples[-1]),
             "final_mean": float(finals.mean()),
@@ -185,7 +208,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         reached = [x for x in reach if np.isfinite(x)]
         rows.append(
             [
-                "NAF" if fraction == 0 else f"NAF MPC-{fraction:g}",
+                label(fraction, noise),
                 len(seed_runs),
                 int(samples[-1]),
                 f"{int(np.mean(mpc_steps))}",
@@ -198,8 +221,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
             ]
         )
         mean, std = curves.mean(axis=0), curves.std(axis=0)
-        label = "NAF" if fraction == 0 else f"NAF MPC-{fraction:g}"
-        ax.plot(samples, mean, label=label)
+        ax.plot(samples, mean, label=label(fraction, noise))
         ax.fill_between(samples, mean - std, mean + std, alpha=0.2)
     ax.axhline(args.threshold, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("real env samples (NAF + MPC)")
@@ -235,7 +257,8 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
             f"NAF (zoo_configs/naf.yml) with a fraction x of MPC episodes (iLQG, H = {args.horizon}, {args.iterations} "
             f"iteration(s) per step, true model), {args.samples} real env samples per run (NAF's and MPC's together). "
             f"mu evaluated deterministically every {args.eval_every} samples over {args.eval_episodes} episodes; mean ± "
-            "std over seeds of the last evaluation (final) and of each seed's best. 'final / NAF's' is the ratio of "
+            "std over seeds of the last evaluation (final) and of each seed's best. c: the MPC episodes' Eq. (2) noise "
+            "scale, actions ~ N(u, -c Q_uu^-1) (none: deterministic MPC). 'final / NAF's' is the ratio of "
             "final returns to plain NAF's of the same run (returns are negative: below 1 is better).\n\n"
         )
         table = markdown_table(header, rows)
@@ -252,6 +275,9 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=2000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--threshold", type=float, default=-6.0, help="return for the 'samples to reach' column")
+    parser.add_argument(
+        "--mpc-noise", type=float, nargs="+", default=[0.0], help="Eq. (2) noise scales c of the MPC episodes (0: none)"
+    )
     parser.add_argument("--horizon", type=int, default=20)
     parser.add_argument("--iterations", type=int, default=1)
     parser.add_argument("--alphas", type=int, default=5, help="line-search step sizes, 10^linspace(0, -3, n)")
@@ -266,7 +292,7 @@ def main() -> None:
     run_dir = os.path.join(args.out, f"{args.tag}_runs")
     os.makedirs(run_dir, exist_ok=True)
     if not args.aggregate_only:
-        jobs = [(args.env, x, seed) for x in args.fractions for seed in args.seeds]
+        jobs = [(args.env, x, c, seed) for x, c in configs(args) for seed in args.seeds]
         jobs.sort(key=lambda job: -job[1])  # the slowest (MPC-1) first
         paths = [run_path(run_dir, *job) for job in jobs]
         with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:

@@ -243,7 +243,8 @@ def test_behavior_policy_is_not_saved(small_kwargs: dict, tmp_path) -> None:
 
 
 def test_mpc_one_with_true_mpc_on_reacher(small_kwargs: dict) -> None:
-    callback = MPCEpisodeCallback(1.0, controller_factory=default_mpc_factory(horizon=5, fd_method="forward"))
+    factory = default_mpc_factory(horizon=5, noise_scale=0.02, seed=0, fd_method="forward")
+    callback = MPCEpisodeCallback(1.0, controller_factory=factory)
     model = NAF("MlpPolicy", "Reacher-v5", seed=0, **{**small_kwargs, "learning_starts": 10})
     model.learn(50, callback=callback)
     assert callback.n_mpc_episodes == 1 and model.num_timesteps == 50
@@ -262,6 +263,35 @@ def test_mpc_one_setup_errors(small_kwargs: dict) -> None:
             NAF("MlpPolicy", subproc, **small_kwargs).learn(10, callback=MPCEpisodeCallback(1.0, fixed))
     finally:
         subproc.close()
+
+
+def test_mpc_noise_is_the_eq2_linear_gaussian_controller() -> None:
+    """predict(deterministic=False) samples N(u, -c Quu^-1) (Eq. (2)); deterministic=True is the noise-free plan."""
+    env = gym.make("Reacher-v5")
+    env.reset(seed=0)
+
+    def controller(noise_scale: float, seed: int = 0) -> MPCController:
+        model = MujocoModel(env, fd_method="forward")
+        return MPCController(model, env, horizon=5, noise_scale=noise_scale, seed=seed)
+
+    quiet, noisy, twin = controller(0.0), controller(0.02), controller(0.02)
+    obs = np.zeros((1, 10))
+    np.testing.assert_array_equal(quiet.predict(obs)[0], noisy.predict(obs, deterministic=True)[0])
+    assert np.all(noisy.last_noise_std == 0)
+    quiet.reset(), noisy.reset()
+    planned = quiet.predict(obs, deterministic=False)[0]  # c = 0: no noise either way
+    sampled = noisy.predict(obs, deterministic=False)[0]
+    np.testing.assert_array_equal(sampled, twin.predict(obs, deterministic=False)[0])  # same seed, same draw
+    assert not np.allclose(sampled, planned) and np.all(np.abs(sampled) <= 1.0)
+    assert np.all(noisy.last_noise_std > 0)
+    # The sampler's covariance is -c Quu^-1 (small c: clipping at the bounds is negligible).
+    quu = np.array([[-0.3, 0.05], [0.05, -0.2]])
+    noisy.noise_scale = 0.002
+    draws = np.array([noisy.sample_action(np.zeros(2), quu) for _ in range(20000)])
+    np.testing.assert_allclose(np.cov(draws.T), -0.002 * np.linalg.inv(quu), rtol=0.05, atol=2e-5)
+    np.testing.assert_allclose(draws.mean(axis=0), 0.0, atol=3e-3)
+    with pytest.raises(ValueError, match="noise_scale"):
+        controller(-1.0)
 
 
 def test_mpc_falls_back_to_the_last_plan_when_the_backward_pass_fails() -> None:

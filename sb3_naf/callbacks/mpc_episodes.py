@@ -22,22 +22,39 @@ ControllerFactory = Callable[[gym.Env], Any]
 
 
 def default_mpc_factory(
-    horizon: int = 20, iterations: int = 1, ilqg_kwargs: dict[str, Any] | None = None, **model_kwargs: Any
+    horizon: int = 20,
+    iterations: int = 1,
+    noise_scale: float = 0.0,
+    seed: int | None = None,
+    ilqg_kwargs: dict[str, Any] | None = None,
+    **model_kwargs: Any,
 ) -> ControllerFactory:
     """
     :param horizon: MPC horizon H in env steps
     :param iterations: iLQG iterations per control step
+    :param noise_scale: c of Eq. (2): MPC episodes sample their actions from N(u, -c Q_uu^-1) (0: no noise)
+    :param seed: seed of the noise; the i-th controller made gets the stream (seed, i)
     :param ilqg_kwargs: more :class:`~sb3_naf.control.ILQG` arguments (e.g. ``alphas``, the line-search step sizes)
     :param model_kwargs: :class:`~sb3_naf.dynamics.MujocoModel` arguments (``nthread``, ``fd_method``, ...)
     :return: a factory env -> ``MPCController(MujocoModel(env, **model_kwargs), env, horizon, iterations, ...)``
     """
+    made = 0
 
     def factory(env: gym.Env) -> Any:
         from sb3_naf.control.mpc import MPCController
         from sb3_naf.dynamics.mujoco_model import MujocoModel
 
+        nonlocal made
+        stream = None if seed is None else int(np.random.SeedSequence([seed, made]).generate_state(1)[0])
+        made += 1
         return MPCController(
-            MujocoModel(env, **model_kwargs), env, horizon=horizon, iterations=iterations, ilqg_kwargs=ilqg_kwargs
+            MujocoModel(env, **model_kwargs),
+            env,
+            horizon=horizon,
+            iterations=iterations,
+            ilqg_kwargs=ilqg_kwargs,
+            noise_scale=noise_scale,
+            seed=stream,
         )
 
     return factory
@@ -77,7 +94,7 @@ class _ControllerPool:
                 if isinstance(observation, dict)
                 else np.asarray(observation)[i]
             )
-            action, _ = controller.predict(obs_i, episode_start=np.array([False]))
+            action, _ = controller.predict(obs_i, episode_start=np.array([False]), deterministic=deterministic)
             actions.append(np.asarray(action, dtype=np.float32).reshape(-1))
         return np.stack(actions), None
 
@@ -114,9 +131,10 @@ class MPCEpisodeCallback(BaseCallback):
 
     :param mpc_fraction: x in [0, 1]: the fraction of all episodes that are MPC episodes (MPC-0.5: one MPC episode per
         episode of the algorithm; MPC-1: only MPC episodes)
-    :param controller_factory: env -> controller with ``reset()`` and SB3-style ``predict(obs)`` (env units); default
-        :func:`default_mpc_factory` (iLQG MPC on the true MuJoCo model). Called once with the private env (x < 1) or
-        once per training env (x = 1).
+    :param controller_factory: env -> controller with ``reset()`` and SB3-style ``predict(obs, deterministic=...)``
+        (env units; called with ``deterministic=False``, as for a behaviour policy); default
+        :func:`default_mpc_factory` (iLQG MPC on the true MuJoCo model, noise-free unless given ``noise_scale``).
+        Called once with the private env (x < 1) or once per training env (x = 1).
     :param seed: seed of the private env's first reset (x < 1; default: the algorithm's seed, or 0)
     :param train_on_mpc_steps: x < 1: do the algorithm's gradient steps for the injected MPC steps (as for its own
         steps, per its ``train_freq`` / ``gradient_steps``) once ``learning_starts`` is passed; ``False`` trains only
@@ -293,7 +311,8 @@ class MPCEpisodeCallback(BaseCallback):
         self.controller.reset()
         total, done = 0.0, False
         while not done:
-            action, _ = self.controller.predict(obs, episode_start=np.array([False]))
+            # Behaviour, not evaluation: a controller with exploration noise (MPCController's noise_scale) uses it.
+            action, _ = self.controller.predict(obs, episode_start=np.array([False]), deterministic=False)
             action = np.asarray(action, dtype=np.float32).reshape(env.action_space.shape)
             next_obs, reward, terminated, truncated, _ = env.step(action)
             done = terminated or truncated

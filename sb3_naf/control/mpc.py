@@ -40,6 +40,12 @@ class MPCController:
     :param iterations: iLQG iterations per control step (the appendix: 1-3)
     :param initial_action: (m,) action the first plan is filled with (default: the middle of the action bounds)
     :param ilqg_kwargs: more :class:`ILQG` arguments (regularisation schedule, line search, tolerances)
+    :param noise_scale: c of the appendix's Eq. (2): ``predict(deterministic=False)`` samples the first action from
+        N(u_0, -c Q_uu,0^-1) (the maximum-entropy linear-Gaussian controller at the current state, with the Q_uu of
+        the step's last backward pass), clipped to the bounds: exploration in MPC episodes. 0 (default): no noise.
+        c absorbs the reward scale (Reacher-v5, H = 20: c = 0.02 gives a standard deviation of about 0.09 per action
+        dimension, c = 0.05 about 0.15; ``last_noise_std`` reports it)
+    :param seed: seed of the noise generator
     """
 
     def __init__(
@@ -50,9 +56,17 @@ class MPCController:
         iterations: int = 1,
         initial_action: np.ndarray | None = None,
         ilqg_kwargs: dict[str, Any] | None = None,
+        noise_scale: float = 0.0,
+        seed: int | None = None,
     ) -> None:
         if iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {iterations}")
+        if noise_scale < 0:
+            raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
+        self.noise_scale = float(noise_scale)
+        self.rng = np.random.default_rng(seed)
+        #: per-dimension standard deviation of the last sampled action's noise, (m,) (zeros when none was added)
+        self.last_noise_std = np.zeros(model.action_dim)
         self.model = model
         self.envs = _unwrapped_envs(env)
         self.horizon = int(horizon)
@@ -79,12 +93,13 @@ class MPCController:
             self.mus[i] = self.ilqg.mu_init
             self.last_results[i] = None
 
-    def act(self, state: np.ndarray, index: int = 0) -> np.ndarray:
+    def act(self, state: np.ndarray, index: int = 0, deterministic: bool = True) -> np.ndarray:
         """
         One MPC step from a model state.
 
         :param state: (state_dim,)
         :param index: which env's plan to warm-start from and update
+        :param deterministic: False adds the Eq. (2) noise of ``noise_scale`` (none after a failed backward pass)
         :return: (m,) action in env units
         """
         result = self.ilqg.solve(state, self.plans[index], mu=self.mus[index], compute_gains=False)
@@ -98,9 +113,27 @@ class MPCController:
             actions = result.actions
             self.mus[index] = max(result.mu, self.ilqg.mu_min)
         self.last_results[index] = result
-        # Warm start: shift by one step, repeat the last action at the end.
+        # Warm start: shift by one step, repeat the last action at the end (the nominal plan, not the noisy action).
         self.plans[index] = np.concatenate([actions[1:], actions[-1:]])
-        return actions[0].copy()
+        self.last_noise_std = np.zeros(self.model.action_dim)
+        if deterministic or self.noise_scale == 0.0 or result.failed_backward:
+            return actions[0].copy()
+        return self.sample_action(actions[0], result.Quu[0])
+
+    def sample_action(self, mean: np.ndarray, quu: np.ndarray) -> np.ndarray:
+        """
+        Eq. (2)'s maximum-entropy action: u ~ N(mean, -c quu^-1), clipped to the bounds.
+
+        :param mean: (m,) the nominal action
+        :param quu: (m, m) negative-definite Q_uu of the reward-to-go at this step
+        :return: (m,) the sampled action
+        """
+        # -quu = L L^T  =>  cov = c (L L^T)^-1 = c L^-T L^-1: u = mean + sqrt(c) L^-T z has that covariance.
+        chol = np.linalg.cholesky(-0.5 * (quu + quu.T))
+        z = self.rng.standard_normal(len(mean))
+        noise = np.sqrt(self.noise_scale) * np.linalg.solve(chol.T, z)
+        self.last_noise_std = np.sqrt(self.noise_scale * np.diag(np.linalg.inv(-quu)))
+        return np.clip(mean + noise, self.model.action_low, self.model.action_high)
 
     def predict(
         self,
@@ -114,6 +147,7 @@ class MPCController:
 
         :param observation: (n_envs, obs_dim) or (obs_dim,)
         :param episode_start: (n_envs,) True where an episode starts (its plan is reset)
+        :param deterministic: False samples from Eq. (2)'s linear-Gaussian controller (``noise_scale`` > 0)
         :return: actions (n_envs, m) (or (m,) for one unbatched observation) and no recurrent state
         """
         obs = next(iter(observation.values())) if isinstance(observation, dict) else np.asarray(observation)
@@ -125,5 +159,5 @@ class MPCController:
         for i, env in enumerate(self.envs):
             if episode_start is not None and episode_start[i]:
                 self.reset(i)
-            actions[i] = self.act(self.model.get_state(env), i)
+            actions[i] = self.act(self.model.get_state(env), i, deterministic=deterministic)
         return (actions if batched else actions[0]), None

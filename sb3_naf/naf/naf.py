@@ -319,7 +319,8 @@ class NAF(OffPolicyAlgorithm):
         """
         obs = self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
         assert obs is not None, "self._last_obs was not set"
-        actions, _ = self.behavior_policy.predict(obs, deterministic=True)
+        # deterministic=False as in SB3's _sample_action: a behaviour policy explores if it can (MPC's Eq. (2) noise).
+        actions, _ = self.behavior_policy.predict(obs, deterministic=False)
         action_shape = tuple(self.action_space.shape)  # type: ignore[arg-type]
         actions = np.asarray(actions, dtype=np.float32).reshape((n_envs, *action_shape))
         if not np.all(np.isfinite(actions)):
