@@ -49,7 +49,7 @@ benchmarks: $(STAMP)
 	$(PY) benchmarks/exploration.py
 	$(PY) benchmarks/domains.py
 	$(PY) benchmarks/mpc.py
-	$(PY) benchmarks/mpc_mixing.py --samples 30000
+	$(PY) benchmarks/mpc_mixing.py --samples 30000 --mpc-noise 0 0.02 --threshold -4.5
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

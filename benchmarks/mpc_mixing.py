@@ -179,7 +179,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
     base = runs.get((0.0, 0.0))
     base_final = float(np.mean([r[-1]["eval_mean"] for r in base])) if base else float("nan")
     rows, records = [], []
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.5))
     for (fraction, noise), seed_runs in sorted(runs.items()):
         n = min(len(r) for r in seed_runs)
         samples = np.array([row["samples"] for row in seed_runs[0][:n]])
@@ -221,12 +221,16 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
             ]
         )
         mean, std = curves.mean(axis=0), curves.std(axis=0)
-        ax.plot(samples, mean, label=label(fraction, noise))
-        ax.fill_between(samples, mean - std, mean + std, alpha=0.2)
-    ax.axhline(args.threshold, color="grey", lw=0.8, ls="--")
-    ax.set_xlabel("real env samples (NAF + MPC)")
-    ax.set_ylabel(f"return of mu ({args.eval_episodes} episodes)")
+        for axis in (ax, zoom):
+            axis.plot(samples, mean, label=label(fraction, noise))
+            axis.fill_between(samples, mean - std, mean + std, alpha=0.2)
+    for axis in (ax, zoom):
+        axis.axhline(args.threshold, color="grey", lw=0.8, ls="--")
+        axis.set_xlabel("real env samples (NAF + MPC)")
+        axis.set_ylabel(f"return of mu ({args.eval_episodes} episodes), mean ± std over seeds")
     ax.set_title(f"{args.env}: MPC-x at an equal sample budget")
+    zoom.set_title(f"the same, returns near the threshold {args.threshold:g}")
+    zoom.set_ylim(2 * args.threshold, 0.5 * args.threshold)
     ax.legend()
     fig.tight_layout()
     out = os.path.join(args.out, args.tag)
@@ -263,6 +267,8 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         )
         table = markdown_table(header, rows)
         file.write(table + "\n")
+        if args.note:
+            file.write(f"\n{args.note}\n")
     print(table)
 
 
@@ -285,6 +291,7 @@ def main() -> None:
     parser.add_argument("--tag", default="mpc_mixing")
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument("--note", default="", help="text added under the table (e.g. the commands of the runs)")
     args = parser.parse_args()
     import torch as th
 
