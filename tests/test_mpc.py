@@ -300,8 +300,8 @@ def test_mpc_falls_back_to_the_last_plan_when_the_backward_pass_fails() -> None:
     env = gym.make("Reacher-v5")
     env.reset(seed=0)
     model = MujocoModel(env, reward_fn=lambda s, a, s2: 100.0 * np.sum(np.square(a), axis=1))
-    mpc = MPCController(model, env, horizon=5, iterations=1, ilqg_kwargs={"mu_max": 1.0})
+    mpc = MPCController(model, env, horizon=5, iterations=1, ilqg_kwargs={"mu_max": 1.0}, noise_scale=0.1)
     mpc.plans[0][:] = np.array([0.3, -0.2])
-    action = mpc.act(model.get_state())
+    action = mpc.act(model.get_state(), deterministic=False)  # no Eq. (2) noise around a fallback plan
     np.testing.assert_allclose(action, [0.3, -0.2])
     assert mpc.n_failures == 1 and mpc.last_results[0] is not None and mpc.last_results[0].failed_backward

@@ -104,7 +104,8 @@ class MPCController:
         """
         result = self.ilqg.solve(state, self.plans[index], mu=self.mus[index], compute_gains=False)
         self.n_steps += 1
-        if result.failed_backward or not np.all(np.isfinite(result.actions)):
+        fell_back = result.failed_backward or not np.all(np.isfinite(result.actions))
+        if fell_back:
             # Fall back to the last good plan (the shifted one iLQG started from), and regularise more next time.
             self.n_failures += 1
             actions = np.clip(self.plans[index], self.model.action_low, self.model.action_high)
@@ -116,7 +117,8 @@ class MPCController:
         # Warm start: shift by one step, repeat the last action at the end (the nominal plan, not the noisy action).
         self.plans[index] = np.concatenate([actions[1:], actions[-1:]])
         self.last_noise_std = np.zeros(self.model.action_dim)
-        if deterministic or self.noise_scale == 0.0 or result.failed_backward:
+        # No Eq. (2) noise around a fallback plan: its Q_uu is not negative definite (or not finite).
+        if deterministic or self.noise_scale == 0.0 or fell_back:
             return actions[0].copy()
         return self.sample_action(actions[0], result.Quu[0])
 
