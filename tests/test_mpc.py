@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import TD3, HerReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -233,6 +234,26 @@ def test_mpc_one_controllers_see_raw_observations_under_vecnormalize(small_kwarg
     model.learn(20, callback=MPCEpisodeCallback(1.0, lambda env: Recording(np.zeros(2, np.float32))))
     np.testing.assert_allclose(np.array(seen), model.replay_buffer.observations[:20, 0], rtol=1e-6)
     assert not np.allclose(np.array(seen), env.normalize_obs(np.array(seen)))
+
+
+def test_mpc_one_behavior_policy_is_dropped_after_an_aborted_run(small_kwargs: dict) -> None:
+    class Abort(BaseCallback):
+        def _on_step(self) -> bool:
+            raise RuntimeError("aborted")
+
+    model = NAF("MlpPolicy", "Reacher-v5", seed=0, **{**small_kwargs, "learning_starts": 5})
+    factory, _ = constant_factory(np.array([0.5, 0.5], dtype=np.float32))
+    with pytest.raises(RuntimeError, match="aborted"):
+        model.learn(10, callback=[MPCEpisodeCallback(1.0, factory), Abort()])
+    assert model.behavior_policy is not None  # left by the aborted run...
+    model.learn(20)
+    assert model.behavior_policy is None  # ...and dropped by the next one: mu + noise acted
+    n = model.replay_buffer.size()
+    assert not np.allclose(model.replay_buffer.actions[n - 10 : n, 0], 0.5)
+    user_policy = ConstantController(np.zeros(2, np.float32))
+    model.behavior_policy = user_policy  # one set by the user is kept
+    model.learn(5)
+    assert model.behavior_policy is user_policy
 
 
 def test_behavior_policy_is_not_saved(small_kwargs: dict, tmp_path) -> None:

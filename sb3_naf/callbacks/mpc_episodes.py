@@ -76,6 +76,9 @@ def _in_process_envs(env: VecEnv) -> list[gym.Env]:
 class _ControllerPool:
     """One controller per training env, as one SB3-style policy over the VecEnv (NAF's ``behavior_policy``)."""
 
+    #: NAF drops a transient behaviour policy at the next learn(): it belongs to one run of the callback
+    transient = True
+
     def __init__(self, controllers: list[Any]) -> None:
         self.controllers = controllers
 

@@ -175,7 +175,8 @@ class NAF(OffPolicyAlgorithm):
         self.mu_penalty_threshold = mu_penalty_threshold
         #: While set, this SB3-style policy (``predict(obs, state, episode_start, deterministic)`` -> env-unit actions
         #: of shape (n_envs, m)) acts instead of ``mu + noise`` and NAF learns off-policy from its episodes: the hook
-        #: behind ``MPCEpisodeCallback(mpc_fraction=1)`` (MPC-1). Not saved.
+        #: behind ``MPCEpisodeCallback(mpc_fraction=1)`` (MPC-1). Not saved. One with a true ``transient`` attribute
+        #: (the callback's) lasts one ``learn()`` call: the next call drops it, even after an aborted run.
         self.behavior_policy: Any = None
 
         if _init_setup_model:
@@ -233,6 +234,8 @@ class NAF(OffPolicyAlgorithm):
         assert self.env is not None, "You must set the environment before calling learn()"
         if isinstance(self.action_noise, VectorizedActionNoise) and self.action_noise.n_envs != self.env.num_envs:
             self.action_noise = VectorizedActionNoise(self.action_noise.base_noise, self.env.num_envs)
+        if getattr(self.behavior_policy, "transient", False):
+            self.behavior_policy = None  # installed by a callback of an earlier learn() that did not end normally
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._seed_precision_noises()
         return result
