@@ -129,19 +129,10 @@ def episodes(env_id: str, policy: str, args: argparse.Namespace, naf: Any = None
 def train_naf(timesteps: int) -> Any:
     """NAF with the Reacher-v5 settings of zoo_configs/naf.yml (the learning benchmark's), seed 0."""
     import torch as th
-    import yaml
-    from stable_baselines3.common.noise import NormalActionNoise
-
-    from sb3_naf import NAF
+    from learning import build_model
 
     th.set_num_threads(1)
-    with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "zoo_configs", "naf.yml")) as file:
-        config = dict(yaml.safe_load(file)["Reacher-v5"])
-    kwargs = {k: v for k, v in config.items() if k not in ("n_timesteps", "policy", "noise_type", "noise_std")}
-    if "policy_kwargs" in kwargs and isinstance(kwargs["policy_kwargs"], str):
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # rl-zoo's convention: a dict(...) expression
-    noise = NormalActionNoise(np.zeros(2), config.get("noise_std", 0.1) * np.ones(2))
-    model = NAF(config.get("policy", "MlpPolicy"), "Reacher-v5", action_noise=noise, seed=0, **kwargs)
+    model, _ = build_model("naf", "Reacher-v5", seed=0)
     model.learn(timesteps)
     return model
 

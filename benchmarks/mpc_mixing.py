@@ -26,26 +26,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from learning import build_model
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "mpc_episodes", "eval_mean", "eval_std", "mpc_ep_rew_mean", "wall_s"]
-
-
-def naf_kwargs(env_id: str) -> dict[str, Any]:
-    """NAF's hyperparameters for ``env_id`` from zoo_configs/naf.yml (the learning benchmark's)."""
-    import yaml
-    from stable_baselines3.common.noise import NormalActionNoise
-
-    with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "zoo_configs", "naf.yml")) as file:
-        config = dict(yaml.safe_load(file)[env_id])
-    kwargs = {k: v for k, v in config.items() if k not in ("n_timesteps", "policy", "noise_type", "noise_std")}
-    if isinstance(kwargs.get("policy_kwargs"), str):
-        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # rl-zoo's convention: a dict(...) expression
-    if config.get("noise_type") == "normal":
-        import gymnasium as gym
-
-        n_actions = gym.make(env_id).action_space.shape[0]
-        kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), config["noise_std"] * np.ones(n_actions))
-    return kwargs
 
 
 def run_path(run_dir: str, env_id: str, fraction: float, noise: float, seed: int) -> str:
@@ -76,12 +59,11 @@ def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argpars
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    from sb3_naf import NAF
     from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
 
     th.set_num_threads(1)
     alphas = 10 ** np.linspace(0, -3, args.alphas)
-    model = NAF("MlpPolicy", env_id, seed=seed, **naf_kwargs(env_id))
+    model, _ = build_model("naf", env_id, seed)
     mpc = None
     if fraction > 0:
         # The same controller as benchmarks/mpc.py (forward differences, line search over --alphas step sizes).

@@ -16,7 +16,9 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_naf.common.utils import in_process_envs
 
 ControllerFactory = Callable[[gym.Env], Any]
 
@@ -58,19 +60,6 @@ def default_mpc_factory(
         )
 
     return factory
-
-
-def _in_process_envs(env: VecEnv) -> list[gym.Env]:
-    """The envs of the DummyVecEnv under ``env``'s VecEnv wrappers (MPC-1 controllers read their simulator state)."""
-    inner: Any = env
-    while not isinstance(inner, DummyVecEnv):
-        if not hasattr(inner, "venv"):
-            raise TypeError(
-                f"MPCEpisodeCallback(mpc_fraction=1) runs MPC on the training envs and reads their simulator state "
-                f"in-process: {type(inner).__name__} is not supported (use a DummyVecEnv)"
-            )
-        inner = inner.venv
-    return list(inner.envs)
 
 
 class _ControllerPool:
@@ -228,7 +217,7 @@ class MPCEpisodeCallback(BaseCallback):
             )
         training_env = self.model.get_env()
         assert training_env is not None
-        envs = _in_process_envs(training_env)
+        envs = in_process_envs(training_env, "MPCEpisodeCallback(mpc_fraction=1), which runs MPC on the training envs,")
         self.controllers = [self.controller_factory(env) for env in envs]
         self.controller = self.controllers[0]
         self._running_returns = np.zeros(len(envs))

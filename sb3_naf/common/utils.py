@@ -1,9 +1,12 @@
-"""Small tensor utilities shared by the algorithms."""
+"""Small utilities shared by the algorithms, controllers and callbacks."""
 
 from collections.abc import Sequence
+from typing import Any
 
+import gymnasium as gym
 import torch as th
 from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from torch import nn
 
 # Modules whose forward does not depend on `training`: when a network holds only these, switching it between
@@ -52,3 +55,21 @@ def polyak_update_(params: Sequence[th.Tensor], target_params: Sequence[th.Tenso
             th._foreach_copy_(list(target_params), list(params))
         else:
             th._foreach_lerp_(list(target_params), list(params), tau)
+
+
+def in_process_envs(env: VecEnv, user: str) -> list[gym.Env]:
+    """
+    The envs of the DummyVecEnv under ``env``'s VecEnv wrappers, for code that reads their simulator state.
+
+    :param user: who needs them, for the error message
+    :raise TypeError: for a VecEnv whose envs live in other processes (SubprocVecEnv)
+    """
+    inner: Any = env
+    while not isinstance(inner, DummyVecEnv):
+        if not hasattr(inner, "venv"):
+            raise TypeError(
+                f"{user} reads the simulator state of each env in-process: {type(inner).__name__} is not supported "
+                "(use a DummyVecEnv)"
+            )
+        inner = inner.venv
+    return list(inner.envs)

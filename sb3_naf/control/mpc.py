@@ -8,8 +8,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_naf.common.utils import in_process_envs
 from sb3_naf.control.ilqg import ILQG, ILQGResult
 from sb3_naf.dynamics.mujoco_model import MujocoModel
 
@@ -17,15 +18,7 @@ from sb3_naf.dynamics.mujoco_model import MujocoModel
 def _unwrapped_envs(env: gym.Env | VecEnv) -> list[Any]:
     """The unwrapped envs a controller reads the simulator state from (a DummyVecEnv's, or one env)."""
     if isinstance(env, VecEnv):
-        inner: Any = env
-        while not isinstance(inner, DummyVecEnv):
-            if not hasattr(inner, "venv"):
-                raise TypeError(
-                    f"MPCController reads the simulator state of each env in-process: {type(inner).__name__} is not "
-                    "supported (use a DummyVecEnv)"
-                )
-            inner = inner.venv
-        return [e.unwrapped for e in inner.envs]
+        return [e.unwrapped for e in in_process_envs(env, "MPCController")]
     return [env.unwrapped]
 
 
@@ -130,11 +123,12 @@ class MPCController:
         :param quu: (m, m) negative-definite Q_uu of the reward-to-go at this step
         :return: (m,) the sampled action
         """
-        # -quu = L L^T  =>  cov = c (L L^T)^-1 = c L^-T L^-1: u = mean + sqrt(c) L^-T z has that covariance.
-        chol = np.linalg.cholesky(-0.5 * (quu + quu.T))
+        # -quu = L L^T  =>  cov = c (L L^T)^-1 = c L^-T L^-1: u = mean + sqrt(c) L^-T z has that covariance, and its
+        # diagonal is c times the column sums of squares of L^-1.
+        chol_inv = np.linalg.inv(np.linalg.cholesky(-0.5 * (quu + quu.T)))
         z = self.rng.standard_normal(len(mean))
-        noise = np.sqrt(self.noise_scale) * np.linalg.solve(chol.T, z)
-        self.last_noise_std = np.sqrt(self.noise_scale * np.diag(np.linalg.inv(-quu)))
+        noise = np.sqrt(self.noise_scale) * (chol_inv.T @ z)
+        self.last_noise_std = np.sqrt(self.noise_scale * np.sum(np.square(chol_inv), axis=0))
         return np.clip(mean + noise, self.model.action_low, self.model.action_high)
 
     def predict(
