@@ -146,3 +146,35 @@ def discounted_lqr_gain(
             break
         p = p_new
     return np.linalg.solve(r + gamma * b.T @ p @ b, gamma * b.T @ p @ a)
+
+
+class EpisodeTagEnv(gym.Env):
+    """
+    Observations ``[episode_id, t]``: a random id drawn at each reset and the step count, so that every stored
+    transition names its episode and step. Episodes terminate with probability ``terminate_prob`` per step and are
+    truncated by the registered TimeLimit; the reward is ``t`` (non-zero, distinct per step).
+    """
+
+    def __init__(self, terminate_prob: float = 0.1) -> None:
+        super().__init__()
+        self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.terminate_prob = terminate_prob
+        self._id = 0.0
+        self._t = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self._id = float(self.np_random.uniform(1.0, 2.0))
+        self._t = 0
+        return np.array([self._id, 0.0]), {}
+
+    def step(self, action):
+        self._t += 1
+        terminated = bool(self.np_random.random() < self.terminate_prob)
+        return np.array([self._id, float(self._t)]), float(self._t), terminated, False, {}
+
+
+EPISODE_TAG_ID = "sb3_naf_tests/EpisodeTag-v0"
+if EPISODE_TAG_ID not in gym.envs.registry:
+    gym.register(EPISODE_TAG_ID, entry_point=EpisodeTagEnv, max_episode_steps=12)

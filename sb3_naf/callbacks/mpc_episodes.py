@@ -5,7 +5,6 @@ beside the algorithm's own episodes; for x = 1 (MPC-1) every episode is an MPC e
 on the training env with the controller as its behaviour policy.
 """
 
-import dataclasses
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -16,11 +15,14 @@ from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
-from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_naf.common.utils import in_process_envs
+from sb3_naf.common.env_util import EnvFactory, rebuild_env
+from sb3_naf.common.utils import derive_seed, in_process_envs
 
 ControllerFactory = Callable[[gym.Env], Any]
+
+# Keys of the streams derived from the callback's seed (sb3_naf.common.utils.derive_seed).
+_SEED_PRIVATE_ENV, _SEED_CONTROLLER_NOISE = 1, 2
 
 
 def default_mpc_factory(
@@ -35,7 +37,8 @@ def default_mpc_factory(
     :param horizon: MPC horizon H in env steps
     :param iterations: iLQG iterations per control step
     :param noise_scale: c of Eq. (2): MPC episodes sample their actions from N(u, -c Q_uu^-1) (0: no noise)
-    :param seed: seed of the noise; the i-th controller made gets the stream (seed, i)
+    :param seed: seed of the noise; the i-th controller made gets the stream (seed, i). None: the callback seeds
+        them from its own seed (by default the algorithm's)
     :param ilqg_kwargs: more :class:`~sb3_naf.control.ILQG` arguments (e.g. ``alphas``, the line-search step sizes)
     :param model_kwargs: :class:`~sb3_naf.dynamics.MujocoModel` arguments (``nthread``, ``fd_method``, ...)
     :return: a factory env -> ``MPCController(MujocoModel(env, **model_kwargs), env, horizon, iterations, ...)``
@@ -47,7 +50,7 @@ def default_mpc_factory(
         from sb3_naf.dynamics.mujoco_model import MujocoModel
 
         nonlocal made
-        stream = None if seed is None else int(np.random.SeedSequence([seed, made]).generate_state(1)[0])
+        stream = derive_seed(seed, made)
         made += 1
         return MPCController(
             MujocoModel(env, **model_kwargs),
@@ -91,14 +94,6 @@ class _ControllerPool:
         return np.stack(actions), None
 
 
-def _training_env_spec(env: VecEnv) -> gym.envs.registration.EnvSpec:
-    """The Gymnasium spec of the (first) training env, without the wrappers added after ``gym.make`` (SB3's Monitor)."""
-    spec = env.get_attr("spec")[0]
-    if spec is None:
-        raise ValueError("MPCEpisodeCallback recreates the training env from its Gymnasium spec: make it with gym.make")
-    return dataclasses.replace(spec, additional_wrappers=())
-
-
 class MPCEpisodeCallback(BaseCallback):
     """
     Makes a fraction ``mpc_fraction`` of all episodes MPC episodes (the paper's MPC-x) and adds their transitions to
@@ -106,17 +101,25 @@ class MPCEpisodeCallback(BaseCallback):
     rewards, timeouts marked ``TimeLimit.truncated`` (so they are not terminations).
 
     - **x < 1**: after each episode of the algorithm ends, MPC episodes are run on a private copy of the training env
-      (made from its Gymnasium spec, seeded from ``seed``) until MPC episodes / all episodes >= x; they are written at
-      that episode boundary, so one-step and n-step buffers stay consistent, and (``train_on_mpc_steps``) the
-      algorithm then does the gradient steps it would have done for as many steps of its own (Algorithm 2 updates I
-      times per step of every episode, MPC or not). MPC steps are real environment samples but not counted in
-      ``num_timesteps``. Works with any SB3 off-policy algorithm (NAF, TD3, SAC, DDPG), ``n_envs=1``,
+      until MPC episodes / all episodes >= x. The copy is built as the training env was: ``env_factory()``, or
+      ``gym.make`` of the training env's full spec, which re-applies the wrappers added after ``gym.make``
+      (``RescaleAction``, ``TimeLimit``, observation wrappers; SB3's ``Monitor`` is left out); a wrapper that cannot
+      be re-applied, a VecEnv wrapper other than ``VecNormalize`` / ``VecMonitor``, or a copy whose spaces differ is
+      refused at setup. The episodes are written exactly at the algorithm's episode boundary (after its terminal
+      transition is stored, before the first transition of its next episode), so the n-step returns of one-step and
+      n-step buffers never run from one episode into another, whatever ``train_freq``; and (``train_on_mpc_steps``)
+      the algorithm then does the gradient steps it would have done for as many steps of its own (Algorithm 2
+      updates I times per step of every episode, MPC or not). MPC steps are real environment samples but not
+      counted in ``num_timesteps``. Works with any SB3 off-policy algorithm (NAF, TD3, SAC, DDPG), ``n_envs=1``,
       ``ReplayBuffer`` / ``NStepReplayBuffer``.
     - **x = 1** (MPC-1): there are no episodes of the algorithm, so the training envs themselves are the MPC envs:
       NAF collects with one controller per env as its ``behavior_policy`` (instead of ``mu + noise``, from the first
       step), so SB3's own loop stores the transitions and trains on them, every buffer type works (n-step, HER), and
       ``num_timesteps`` counts the MPC steps (``learn(total_timesteps)`` is the MPC sample budget). Needs NAF and
-      in-process envs (a DummyVecEnv); ``seed`` is not used (the training envs are seeded by the algorithm).
+      in-process envs (a DummyVecEnv); the training envs are seeded by the algorithm.
+
+    Controllers return actions in the units of the env they were made for, wrappers included (``MPCController``
+    maps its plan through ``RescaleAction``); they are stored scaled with the algorithm's action space.
 
     Logged: ``mpc/episodes``, ``mpc/timesteps`` (MPC steps), ``mpc/ep_rew_mean`` (last 100 MPC episodes) and
     ``mpc/total_timesteps`` (all real env samples, the algorithm's and MPC's: what benchmarks charge to the budget).
@@ -127,7 +130,13 @@ class MPCEpisodeCallback(BaseCallback):
         (env units; called with ``deterministic=False``, as for a behaviour policy); default
         :func:`default_mpc_factory` (iLQG MPC on the true MuJoCo model, noise-free unless given ``noise_scale``).
         Called once with the private env (x < 1) or once per training env (x = 1).
-    :param seed: seed of the private env's first reset (x < 1; default: the algorithm's seed, or 0)
+    :param seed: one seed for the callback's random streams: the private env's resets (x < 1) and the noise of
+        every controller that was made without a seed of its own (``MPCController(seed=None)``, e.g. from
+        ``default_mpc_factory(seed=None)``); a controller seeded by the user keeps its stream. Default: the algorithm's
+        seed (None when that is None: OS entropy). Same seed, same run: the replay buffer, MPC episodes included, is
+        reproduced bit for bit
+    :param env_factory: x < 1: a function returning a fresh env built as the training env was (wrappers included), for
+        training envs that ``gym.make`` cannot rebuild from their spec; its spaces are checked against the training env's
     :param train_on_mpc_steps: x < 1: do the algorithm's gradient steps for the injected MPC steps (as for its own
         steps, per its ``train_freq`` / ``gradient_steps``) once ``learning_starts`` is passed; ``False`` trains only
         per step of the algorithm. (x = 1: SB3's loop trains per MPC step.)
@@ -140,6 +149,7 @@ class MPCEpisodeCallback(BaseCallback):
         controller_factory: ControllerFactory | None = None,
         seed: int | None = None,
         train_on_mpc_steps: bool = True,
+        env_factory: EnvFactory | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -149,6 +159,7 @@ class MPCEpisodeCallback(BaseCallback):
         self.controller_factory = controller_factory or default_mpc_factory()
         self.seed = seed
         self.train_on_mpc_steps = train_on_mpc_steps
+        self.env_factory = env_factory
         self.env: gym.Env | None = None
         #: the controller of the private env (x < 1), or the first training env's (x = 1)
         self.controller: Any = None
@@ -160,8 +171,10 @@ class MPCEpisodeCallback(BaseCallback):
         #: gradient steps done for injected MPC steps (x < 1)
         self.n_mpc_gradient_steps = 0
         self.mpc_returns: deque[float] = deque(maxlen=100)
-        self._episode_ended = False
+        #: x < 1: an episode of the algorithm ended and its MPC episodes are still to be written (at the boundary)
+        self._boundary_pending = False
         self._first_reset = True
+        self._n_runs = 0
         self._gradient_step_debt = 0.0
         self._running_returns: np.ndarray | None = None
 
@@ -177,12 +190,24 @@ class MPCEpisodeCallback(BaseCallback):
         steps = model.num_timesteps if model is not None else 0
         return steps if self.mpc_only else steps + self.n_mpc_timesteps
 
+    @property
+    def base_seed(self) -> int | None:
+        """The seed of the callback's streams: ``seed``, else the algorithm's seed (None: OS entropy)."""
+        return self.seed if self.seed is not None else getattr(self.model, "seed", None)
+
+    def _seed_controllers(self, controllers: list[Any]) -> None:
+        """Seed the noise of the controllers made without a seed of their own, one stream each (run, index)."""
+        for i, controller in enumerate(controllers):
+            if callable(getattr(controller, "seed", None)) and getattr(controller, "user_seeded", True) is False:
+                controller.seed(derive_seed(self.base_seed, _SEED_CONTROLLER_NOISE, self._n_runs, i))
+
     def _init_callback(self) -> None:
         model = self.model
         if not isinstance(model, OffPolicyAlgorithm):
             raise TypeError(
                 f"MPCEpisodeCallback needs an off-policy algorithm with a replay buffer, got {type(model).__name__}"
             )
+        self._n_runs += 1
         if self.mpc_only:
             self._init_mpc_only()
             return
@@ -202,11 +227,12 @@ class MPCEpisodeCallback(BaseCallback):
             )
         training_env = model.get_env()
         assert training_env is not None
-        spec = _training_env_spec(training_env)
-        self.env = gym.make(spec)
+        if self.env is not None:
+            self.env.close()
+        self.env = rebuild_env(training_env, "MPCEpisodeCallback", self.env_factory)
+        self._first_reset = True
         self.controller = self.controller_factory(self.env)
-        if self.seed is None:
-            self.seed = model.seed if model.seed is not None else 0
+        self._seed_controllers([self.controller])
 
     def _init_mpc_only(self) -> None:
         """MPC-1: one controller per training env, installed as NAF's behaviour policy for the run."""
@@ -219,6 +245,7 @@ class MPCEpisodeCallback(BaseCallback):
         assert training_env is not None
         envs = in_process_envs(training_env, "MPCEpisodeCallback(mpc_fraction=1), which runs MPC on the training envs,")
         self.controllers = [self.controller_factory(env) for env in envs]
+        self._seed_controllers(self.controllers)
         self.controller = self.controllers[0]
         self._running_returns = np.zeros(len(envs))
 
@@ -232,10 +259,15 @@ class MPCEpisodeCallback(BaseCallback):
         if self.mpc_only:
             self._count_mpc_step()
             return True
-        # on_step runs before SB3 stores the transition: remember the boundary, inject at the end of the rollout.
+        # on_step runs after env.step, before SB3 stores the transition. An episode that ended at the previous step
+        # has its terminal transition stored by now, and this step (the first of the next episode) is not stored
+        # yet: this is the boundary. (Written at the end of the rollout instead, with train_freq > 1, the n-step
+        # return of the next episode's first rows ran on into the MPC episode.)
+        if self._boundary_pending:
+            self._write_mpc_episodes()
         if np.any(self.locals["dones"]):
             self.n_agent_episodes += int(np.sum(self.locals["dones"]))
-            self._episode_ended = True
+            self._boundary_pending = True
         return True
 
     def _count_mpc_step(self) -> None:
@@ -254,14 +286,18 @@ class MPCEpisodeCallback(BaseCallback):
             if self.verbose >= 1:
                 print(f"MPC episode {self.n_mpc_episodes}: return {self.mpc_returns[-1]:.3f}")
 
+    def _write_mpc_episodes(self) -> None:
+        """x < 1, at an episode boundary: MPC episodes until MPC / all episodes >= x, then their gradient steps."""
+        self._boundary_pending = False
+        n_steps, n_episodes = self.n_mpc_timesteps, self.n_mpc_episodes
+        while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes):
+            self.run_episode()
+        if self.train_on_mpc_steps:
+            self._train_on_mpc_steps(self.n_mpc_timesteps - n_steps, self.n_mpc_episodes - n_episodes)
+
     def _on_rollout_end(self) -> None:
-        if not self.mpc_only and self._episode_ended:
-            self._episode_ended = False
-            n_steps, n_episodes = self.n_mpc_timesteps, self.n_mpc_episodes
-            while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes):
-                self.run_episode()
-            if self.train_on_mpc_steps:
-                self._train_on_mpc_steps(self.n_mpc_timesteps - n_steps, self.n_mpc_episodes - n_episodes)
+        if self._boundary_pending:  # the episode ended at the rollout's last step, which is stored by now
+            self._write_mpc_episodes()
         self.logger.record("mpc/episodes", self.n_mpc_episodes)
         self.logger.record("mpc/timesteps", self.n_mpc_timesteps)
         self.logger.record("mpc/total_timesteps", self.total_timesteps)
@@ -296,7 +332,7 @@ class MPCEpisodeCallback(BaseCallback):
         env, buffer, policy = self.env, self.model.replay_buffer, self.model.policy
         assert buffer is not None
         if self._first_reset:
-            obs, _ = env.reset(seed=self.seed)
+            obs, _ = env.reset(seed=derive_seed(self.base_seed, _SEED_PRIVATE_ENV, self._n_runs))
             self._first_reset = False
         else:
             obs, _ = env.reset()
@@ -304,6 +340,7 @@ class MPCEpisodeCallback(BaseCallback):
         total, done = 0.0, False
         while not done:
             # Behaviour, not evaluation: a controller with exploration noise (MPCController's noise_scale) uses it.
+            # The action is in the private env's units, which are the training env's (checked by rebuild_env).
             action, _ = self.controller.predict(obs, episode_start=np.array([False]), deterministic=False)
             action = np.asarray(action, dtype=np.float32).reshape(env.action_space.shape)
             next_obs, reward, terminated, truncated, _ = env.step(action)

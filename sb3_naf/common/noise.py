@@ -48,7 +48,8 @@ class PrecisionOUNoise(ActionNoise):
         is used (the paper switched it on after 200 episodes)
     :param scale_smoothing: weight in ``(0, 1]`` of the newest precision in the moving average ``v`` that sets ``c``
     :param max_condition: largest accepted condition number of ``P``
-    :param seed: seed of this noise's random generator (NAF seeds it from the model's seed)
+    :param seed: seed of this noise's random generator; NAF keeps its stream (for the first env; env i > 0 of a
+        ``VectorizedActionNoise`` gets the stream (seed, i)). None: NAF seeds it from the model's seed
     :param dtype: dtype of the returned noise
     """
 
@@ -88,6 +89,8 @@ class PrecisionOUNoise(ActionNoise):
         if self.initial_noise.shape != (self.action_dim,):
             raise ValueError(f"initial_noise must have shape ({self.action_dim},), got {self.initial_noise.shape}")
         self.rng = np.random.default_rng(seed)
+        #: the seed the user gave (None: NAF seeds this noise from the model's seed); kept across NAF's re-seeding
+        self.user_seed = seed
         self.scale: float | None = None  # c, set by the first accepted precision
         self._mean_variance: float | None = None  # v, moving average of tr(P^-1) / n
         self.n_calls = 0

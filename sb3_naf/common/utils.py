@@ -4,6 +4,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
@@ -73,3 +74,13 @@ def in_process_envs(env: VecEnv, user: str) -> list[gym.Env]:
             )
         inner = inner.venv
     return list(inner.envs)
+
+
+def derive_seed(seed: int | None, *keys: int) -> int | None:
+    """
+    An independent seed for one consumer of ``seed`` (``keys`` name it, e.g. ``(SEED_MPC_NOISE, i)``), so that one
+    seed drives every random stream without two streams being the same; None stays None (OS entropy).
+    """
+    if seed is None:
+        return None
+    return int(np.random.SeedSequence([int(seed), *keys]).generate_state(1)[0])

@@ -10,16 +10,17 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_naf.common.env_util import ActionUnits
 from sb3_naf.common.utils import in_process_envs
 from sb3_naf.control.ilqg import ILQG, ILQGResult
 from sb3_naf.dynamics.mujoco_model import MujocoModel
 
 
-def _unwrapped_envs(env: gym.Env | VecEnv) -> list[Any]:
-    """The unwrapped envs a controller reads the simulator state from (a DummyVecEnv's, or one env)."""
+def _envs(env: gym.Env | VecEnv) -> list[gym.Env]:
+    """The envs a controller acts on (a DummyVecEnv's, or one env), wrappers included."""
     if isinstance(env, VecEnv):
-        return [e.unwrapped for e in in_process_envs(env, "MPCController")]
-    return [env.unwrapped]
+        return in_process_envs(env, "MPCController")
+    return [env]
 
 
 class MPCController:
@@ -28,7 +29,9 @@ class MPCController:
     the env's units, so ``evaluate_policy(mpc, env)`` works.
 
     :param model: a dynamics model that can read an env's state (``model.get_state(env)``), e.g. ``MujocoModel``
-    :param env: the env (or DummyVecEnv) being controlled: its simulator state is read at every ``predict``
+    :param env: the env (or DummyVecEnv) being controlled: its simulator state is read at every ``predict``, and
+        ``predict`` returns actions in its (wrapped) action units. Action wrappers other than ``RescaleAction`` and
+        ``ClipAction`` cannot be inverted and are refused (ValueError)
     :param horizon: H, the planning horizon in env steps
     :param iterations: iLQG iterations per control step (the appendix: 1-3)
     :param initial_action: (m,) action the first plan is filled with (default: the middle of the action bounds)
@@ -38,7 +41,7 @@ class MPCController:
         the step's last backward pass), clipped to the bounds: exploration in MPC episodes. 0 (default): no noise.
         c absorbs the reward scale (Reacher-v5, H = 20: c = 0.02 gives a standard deviation of about 0.09 per action
         dimension, c = 0.05 about 0.15; ``last_noise_std`` reports it)
-    :param seed: seed of the noise generator
+    :param seed: seed of the noise generator (None: ``MPCEpisodeCallback`` seeds it from the algorithm's seed)
     """
 
     def __init__(
@@ -58,10 +61,17 @@ class MPCController:
             raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
         self.noise_scale = float(noise_scale)
         self.rng = np.random.default_rng(seed)
+        #: whether the noise stream was chosen by the user (``seed``); callbacks seed only unseeded controllers
+        self.user_seeded = seed is not None
         #: per-dimension standard deviation of the last sampled action's noise, (m,) (zeros when none was added)
         self.last_noise_std = np.zeros(model.action_dim)
         self.model = model
-        self.envs = _unwrapped_envs(env)
+        envs = _envs(env)
+        #: the unwrapped envs whose simulator state is read at every ``predict``
+        self.envs = [e.unwrapped for e in envs]
+        #: per env: simulator action units (what iLQG plans in) -> the units of the env's own (wrapped) action
+        #: space, which ``predict`` returns (e.g. through a ``RescaleAction``)
+        self.action_units = [ActionUnits(e, "MPCController") for e in envs]
         self.horizon = int(horizon)
         self.iterations = int(iterations)
         self.ilqg = ILQG(model, self.horizon, max_iterations=self.iterations, **(ilqg_kwargs or {}))
@@ -75,6 +85,10 @@ class MPCController:
         self.n_failures = 0
         #: control steps taken
         self.n_steps = 0
+
+    def seed(self, seed: int | None) -> None:
+        """Re-seed the Eq. (2) noise generator (a callback does this from the algorithm's seed when ``seed`` was None)."""
+        self.rng = np.random.default_rng(seed)
 
     def _initial_plan(self) -> np.ndarray:
         return np.tile(self.initial_action, (self.horizon, 1))
@@ -140,6 +154,8 @@ class MPCController:
     ) -> tuple[np.ndarray, None]:
         """
         SB3's policy API. The observation only gives the batch size: MPC plans from each env's simulator state.
+        Actions come in the units of each env's own action space (through its ``RescaleAction`` wrappers, if any),
+        so they can be stepped and stored as they are; :meth:`act` works in the simulator's units.
 
         :param observation: (n_envs, obs_dim) or (obs_dim,)
         :param episode_start: (n_envs,) True where an episode starts (its plan is reset)
@@ -155,5 +171,5 @@ class MPCController:
         for i, env in enumerate(self.envs):
             if episode_start is not None and episode_start[i]:
                 self.reset(i)
-            actions[i] = self.act(self.model.get_state(env), i, deterministic=deterministic)
+            actions[i] = self.action_units[i](self.act(self.model.get_state(env), i, deterministic=deterministic))
         return (actions if batched else actions[0]), None

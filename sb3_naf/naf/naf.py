@@ -22,7 +22,7 @@ from torch.nn import functional as F
 
 from sb3_naf.common.naf_math import advantage, mu_saturation_penalty, td_target
 from sb3_naf.common.noise import PrecisionOUNoise
-from sb3_naf.common.utils import polyak_update_
+from sb3_naf.common.utils import derive_seed, polyak_update_
 from sb3_naf.naf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, NAFNetwork, NAFPolicy
 
 SelfNAF = TypeVar("SelfNAF", bound="NAF")
@@ -257,15 +257,23 @@ class NAF(OffPolicyAlgorithm):
 
         SB3's VectorizedActionNoise deep-copies one noise per env, generator state included: unseeded, every env
         would draw the same noise. Re-seeds only when the noise objects changed (first learn, re-wrap after a
-        load with another number of envs), keyed by the seed, the step count and the env index.
+        load with another number of envs), keyed by the seed, the step count and the env index. A noise the user
+        seeded (``PrecisionOUNoise(seed=s)``) keeps its stream in the first env, and env i > 0 gets the stream
+        (s, i); re-seeding it from the model's seed (or from OS entropy when the model has none) would silently
+        discard the user's choice.
         """
         noises = self._precision_noises(self.action_noise)
         ids = [id(noise) for noise in noises]
         if ids == getattr(self, "_seeded_noise_ids", None):
             return
         for env_idx, noise in enumerate(noises):
-            entropy = None if self.seed is None else [self.seed, self.num_timesteps, env_idx]
-            noise.seed(np.random.SeedSequence(entropy).generate_state(1)[0])  # type: ignore[arg-type]
+            user_seed = getattr(noise, "user_seed", None)  # absent in noises pickled before it existed
+            if user_seed is not None:
+                if env_idx > 0:
+                    noise.seed(derive_seed(user_seed, env_idx))
+            else:
+                entropy = None if self.seed is None else [self.seed, self.num_timesteps, env_idx]
+                noise.seed(np.random.SeedSequence(entropy).generate_state(1)[0])  # type: ignore[arg-type]
         self._seeded_noise_ids = ids
 
     def _sample_action(
