@@ -58,7 +58,8 @@ class ILQGResult(NamedTuple):
     iterations: int
     #: a convergence test passed (small improvement or small gradient)
     converged: bool
-    #: the backward pass found no negative-definite Q_uu - mu I for mu <= mu_max
+    #: the backward pass found no negative-definite Q_uu - mu I for mu <= mu_max, or could not run: the initial
+    #: rollout or the derivatives along the plan are not finite (``message`` says which)
     failed_backward: bool
     #: the solver's regularisation at exit (can warm-start the next :meth:`ILQG.solve` call, e.g. in MPC)
     mu: float
@@ -75,6 +76,12 @@ class _BackwardPass(NamedTuple):
     K: np.ndarray  # (T, m, n)
     Quu_reg: np.ndarray  # (T, m, m)
     dV: np.ndarray  # (2,) expected improvement = alpha dV[0] + alpha^2 dV[1]
+
+
+def _all_finite(derivs: tuple) -> bool:
+    """Whether every array of a :meth:`ILQG._derivatives` tuple (f_x, f_u, reward expansion, r_T,x, r_T,xx) is finite."""
+    fx, fu, exp, rTx, rTxx = derivs
+    return all(np.all(np.isfinite(a)) for a in (fx, fu, *exp, rTx, rTxx))
 
 
 def box_qp(
@@ -378,10 +385,13 @@ class ILQG:
         actions = np.clip(u_init, self.action_low, self.action_high)
         states, total = self._rollout_open_loop(x0, actions)
         zeros_k, zeros_K = np.zeros((T, m)), np.zeros((T, m, n))
+        # A non-finite nominal rollout (a model returning NaN / inf) has no backward pass: report a failed one, so that
+        # callers (MPCController's fallback) keep their last good plan rather than take this one, whose Q_uu is zero
+        # (not negative definite: Eq. (2)'s sampler has no Cholesky factor of it).
         if not (np.isfinite(total) and np.all(np.isfinite(states))):
             return ILQGResult(
                 states, actions, zeros_k, zeros_K, np.zeros((T, m, m)), total, np.array([total]), 0,
-                False, False, mu, "initial rollout is not finite", 0.0, time.perf_counter() - start,
+                False, True, mu, "backward pass failed: initial rollout is not finite", 0.0, time.perf_counter() - start,
             )  # fmt: skip
         history = [total]
         converged = failed_backward = False
@@ -395,6 +405,12 @@ class ILQG:
             iteration += 1
             # backward pass, more regularisation until Q_uu - mu I is negative definite
             assert derivs is not None
+            if not _all_finite(derivs):
+                # no regularisation makes NaN / inf derivatives usable: fail now, not after ~60 backward passes
+                failed_backward = True
+                message = "backward pass failed: derivatives along the nominal trajectory are not finite"
+                history.append(total)
+                break
             while True:
                 bp, quu_t = self._backward(derivs, actions, mu, k_warm)
                 if bp is not None:
@@ -460,7 +476,11 @@ class ILQG:
                 derivs = self._derivatives(states, actions)
             gains_mu = mu if self.final_mu is None else float(self.final_mu)
             g_delta = 1.0
-            while True:
+            finite = _all_finite(derivs)
+            if not finite:  # no regularisation makes NaN / inf derivatives usable
+                failed_backward = True
+                message += "; final backward pass failed: derivatives are not finite"
+            while finite:
                 bp, quu_t = self._backward(derivs, actions, gains_mu, k_warm)
                 if bp is not None:
                     k, K, Quu = bp.k, bp.K, bp.Quu_reg
@@ -495,8 +515,10 @@ class LinearGaussianController:
 
         pi_t(u | x) = N(u_hat_t + k_t + K_t (x - x_hat_t), cov_t),   cov_t = -c Q_uu,t^{-1} from iLQG.
 
-    A plain container of arrays (reused with learned time-varying linear-Gaussian dynamics and a KL trust region);
-    ``cov`` can be any (T, m, m) symmetric positive-definite array.
+    A plain container of arrays, so that it does not depend on how ``k``, ``K`` and ``cov`` were computed (this
+    release computes them by iLQG on a :class:`~sb3_naf.dynamics.DynamicsModel`; learned time-varying
+    linear-Gaussian dynamics and the KL-constrained update are not in this release); ``cov`` can be any (T, m, m)
+    symmetric positive-definite array.
 
     :param x_hat: (T, state_dim) nominal states (x_hat_T is not needed)
     :param u_hat: (T, m) nominal actions
