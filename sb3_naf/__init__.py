@@ -1,4 +1,9 @@
-"""sb3_naf: Normalized Advantage Functions (Gu et al., ICML 2016) for Stable-Baselines3."""
+"""
+sb3_naf: Normalized Advantage Functions (Gu et al., ICML 2016) for Stable-Baselines3.
+
+``NAF("Reacher-v5").learn()`` trains NAF on a Gymnasium env with its default budget; SB3's
+``NAF("MlpPolicy", env, ...).learn(total_timesteps)`` works as for any SB3 algorithm.
+"""
 
 import os
 

@@ -25,7 +25,13 @@ from sb3_naf import NAF
 def main(argv: list[str] | None = None) -> float:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Reacher-v5", help="Gymnasium env id")
-    parser.add_argument("--timesteps", type=int, default=30_000, help="env steps of training")
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="env steps of training (default: NAF.default_total_timesteps(), the env's n_timesteps in "
+        "zoo_configs/naf.yml, 30k for Reacher-v5, else 100k)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise-std", type=float, default=0.1, help="Gaussian exploration noise (scaled action space)")
     parser.add_argument("--gradient-steps", type=int, default=1, help="gradient updates per env step")
@@ -46,6 +52,8 @@ def main(argv: list[str] | None = None) -> float:
         seed=args.seed,
         verbose=0,
     )
+    if args.timesteps is None:
+        args.timesteps = model.default_total_timesteps()
     print(f"sb3_naf {sb3_naf.__version__}: training NAF on {args.env} for {args.timesteps} steps (seed {args.seed})")
     start = time.time()
     model.learn(total_timesteps=args.timesteps, progress_bar=not args.no_progress_bar)

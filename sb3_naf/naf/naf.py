@@ -1,11 +1,15 @@
 """Normalized Advantage Functions (Gu, Lillicrap, Sutskever, Levine, ICML 2016), Algorithm 1."""
 
+import difflib
+import importlib
 import io
 import os
 import pathlib
+import warnings
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -18,8 +22,10 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name
+from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
+from sb3_naf.common import zoo_defaults
 from sb3_naf.common.naf_math import advantage, mu_saturation_penalty, td_target
 from sb3_naf.common.noise import PrecisionOUNoise
 from sb3_naf.common.utils import derive_seed, polyak_update_
@@ -34,6 +40,16 @@ class NonFiniteLossError(FloatingPointError):
     """Raised when the NAF loss becomes NaN or infinite, before the optimizer applies it."""
 
 
+def _progress_bar_available() -> bool:
+    """Whether SB3's ``progress_bar=True`` can run: its ``ProgressBarCallback`` needs both tqdm and rich."""
+    try:
+        importlib.import_module("tqdm.rich")
+        importlib.import_module("rich")
+    except ImportError:
+        return False
+    return True
+
+
 class NAF(OffPolicyAlgorithm):
     """
     Normalized Advantage Functions (NAF): continuous Q-learning with a quadratic advantage.
@@ -45,8 +61,18 @@ class NAF(OffPolicyAlgorithm):
     Where a default comes from is given as [paper] (the paper states the value), [TD3] (SB3's TD3 default,
     used where the paper is silent) or [sb3_naf] (our choice, with the reason).
 
-    :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
-    :param env: the environment to learn from (if registered in Gym, can be str)
+    Two ways to build it: SB3's ``NAF("MlpPolicy", env, ...)`` (or a policy class instead of the name), and the literal
+    ``NAF("Reacher-v5").learn()``. A lone env as first argument (a registered Gymnasium env id that is not one of
+    :attr:`policy_aliases`, a ``gym.Env`` or a ``VecEnv``) means ``MlpPolicy`` on that env (``MultiInputPolicy`` if
+    its observation space is a Dict); ``learn()`` without ``total_timesteps`` trains for
+    :meth:`default_total_timesteps`, and the literal form shows a progress bar by default when tqdm and rich are
+    installed. An unknown name, a policy name without an env, two envs or swapped arguments raise ``ValueError``.
+
+    :param policy: the policy model to use (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"`` or a
+        :class:`sb3_naf.NAFPolicy` subclass), or the env alone (env id, ``gym.Env`` or ``VecEnv``, with ``env=None``)
+        for ``MlpPolicy`` (Dict observations: ``MultiInputPolicy``) on that env
+    :param env: the environment to learn from (if registered in Gym, can be str); ``None`` when ``policy`` is the env
+        (and in :meth:`load`, which sets the env later)
     :param learning_rate: Adam learning rate, can be a function of the current progress remaining (from 1 to 0).
         Default 1e-3 [paper: chosen from {1e-4, 1e-3, 1e-2}, 1e-3 in the true-model runs; also TD3's]
     :param buffer_size: size of the replay buffer [TD3: 1e6]
@@ -70,9 +96,12 @@ class NAF(OffPolicyAlgorithm):
     :param loss: ``"mse"`` [paper: squared error] or ``"huber"`` (smooth L1, more robust to reward outliers)
     :param huber_delta: threshold of the Huber loss (only with ``loss="huber"``)
     :param max_grad_norm: clip the gradient norm to this value; ``None`` disables clipping [TD3: none]
-    :param mu_penalty_coef: weight of the penalty ``mean(relu(|z| - threshold)^2)`` on the pre-tanh activation
-        ``z`` of ``mu``. Remedy for the saturation failure of tanh-bounded means: once ``|z|`` is large, no
-        gradient reaches ``mu`` and it stays at the bound. ``0`` disables it [sb3_naf: 0.1]
+    :param mu_penalty_coef: weight of the penalty on the pre-tanh activation ``z`` (``B x m``) of ``mu``; the loss
+        gets ``mu_penalty_coef * mean over the batch of sum_i relu(|z_i| - threshold)^2``. Remedy for the saturation
+        failure of tanh-bounded means: once ``|z|`` is large, no gradient reaches ``mu`` and it stays at the bound.
+        A sum over the ``m`` action dimensions, not a mean: each saturated dimension gets the same restoring
+        gradient whatever ``m`` (a mean would weaken it ``1/m``, 6x on Swimmer6, 8x on Ant). ``0`` disables it
+        [sb3_naf: 0.1]
     :param mu_penalty_threshold: ``|z|`` where the penalty starts; ``tanh(3) = 0.995`` so bang-bang
         actions stay reachable [sb3_naf: 3.0]
     :param stats_window_size: window size for the rollout logging, specifying the number of episodes to average
@@ -101,8 +130,8 @@ class NAF(OffPolicyAlgorithm):
 
     def __init__(
         self,
-        policy: str | type[NAFPolicy],
-        env: GymEnv | str,
+        policy: str | type[NAFPolicy] | GymEnv,
+        env: GymEnv | str | None = None,
         learning_rate: float | Schedule = 1e-3,
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
@@ -129,13 +158,16 @@ class NAF(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        policy_spec, train_env, literal_form = self._resolve_policy_and_env(policy, env, verbose, _init_setup_model)
+        #: Built as ``NAF(env)``: then ``learn()`` shows a progress bar unless told otherwise (saved with the model).
+        self.literal_form = literal_form
         # Check the action space before SB3's own (bare) assertions run in BaseAlgorithm.__init__.
-        if env is not None:
-            env = maybe_make_env(env, verbose)
-            self._check_action_space(env.action_space)
+        if train_env is not None:
+            train_env = maybe_make_env(train_env, verbose)
+            self._check_action_space(train_env.action_space)
         super().__init__(
-            policy,
-            env,
+            policy_spec,
+            train_env,  # type: ignore[arg-type]  # None only from load(), as in SB3's own algorithms
             learning_rate,
             buffer_size,
             learning_starts,
@@ -181,6 +213,61 @@ class NAF(OffPolicyAlgorithm):
 
         if _init_setup_model:
             self._setup_model()
+
+    @classmethod
+    def _resolve_policy_and_env(
+        cls, policy: Any, env: Any, verbose: int, init_setup_model: bool
+    ) -> tuple[str | type[BasePolicy], GymEnv | str | None, bool]:
+        """
+        Read ``NAF(policy, env)`` as SB3's form or as the literal ``NAF(env)``; refuse what is ambiguous.
+
+        :param policy: first argument: a policy alias or class, or an env (id, ``gym.Env``, ``VecEnv``)
+        :param env: second argument: an env, an env id or ``None``
+        :param verbose: verbosity, for making an env from its id
+        :param init_setup_model: ``False`` in :meth:`load`, which passes ``env=None`` and sets the env later
+        :return: ``(policy, env, literal_form)``; in the literal form the env is made here (its observation space
+            picks the policy)
+        """
+        aliases = ", ".join(repr(name) for name in cls.policy_aliases)
+        policy_is_env = isinstance(policy, (gym.Env, VecEnv)) or (
+            isinstance(policy, str) and policy not in cls.policy_aliases and policy in gym.envs.registry
+        )
+        env_is_alias = isinstance(env, str) and env in cls.policy_aliases
+        if policy_is_env or env_is_alias:
+            if env_is_alias:
+                raise ValueError(
+                    f"NAF got the policy {env!r} as env: the arguments are in the wrong order, "
+                    f"write NAF({env!r}, env) (or NAF(env) alone for MlpPolicy)"
+                )
+            if env is not None:
+                raise ValueError(
+                    f"NAF got two envs, policy={policy!r} and env={env!r}: pass one, either alone as NAF(env) "
+                    "(MlpPolicy) or with a policy as NAF('MlpPolicy', env)"
+                )
+            made_env = maybe_make_env(policy, verbose)
+            dict_obs = isinstance(made_env.observation_space, spaces.Dict)
+            return ("MultiInputPolicy" if dict_obs else "MlpPolicy"), made_env, True
+        if isinstance(policy, str) and policy not in cls.policy_aliases:
+            # Neither a policy alias nor a registered env id: point to the nearest of both.
+            close = difflib.get_close_matches(policy, [*cls.policy_aliases, *gym.envs.registry], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            if env is not None:
+                raise ValueError(
+                    f"Policy {policy} unknown{hint}: NAF's policies are {aliases} or a NAFPolicy subclass. "
+                    "To train on a registered env with MlpPolicy, pass the env alone: NAF(env), e.g. NAF('Reacher-v5')"
+                )
+            raise ValueError(
+                f"{policy!r} is neither a NAF policy ({aliases}) nor a registered Gymnasium env id{hint}. "
+                "For another package's envs, register them first (e.g. `import gymnasium_robotics` and "
+                "`gym.register_envs(gymnasium_robotics)`), then NAF('FetchReach-v4', ...)"
+            )
+        if env is None and init_setup_model:
+            name = repr(policy) if isinstance(policy, str) else getattr(policy, "__name__", repr(policy))
+            raise ValueError(
+                f"NAF({name}) needs an env to build the networks: NAF({name}, env), "
+                "or the env alone, NAF(env), for MlpPolicy"
+            )
+        return policy, env, False
 
     @staticmethod
     def _check_action_space(action_space: spaces.Space) -> None:
@@ -294,28 +381,44 @@ class NAF(OffPolicyAlgorithm):
         """
         if self.behavior_policy is not None:
             return self._behavior_action(n_envs)
-        if self.num_timesteps < learning_starts:
-            return super()._sample_action(learning_starts, action_noise, n_envs)
-        assert self._last_obs is not None, "self._last_obs was not set"
-        self.policy.set_training_mode(False)
-        obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
         action_shape = tuple(self.action_space.shape)  # type: ignore[arg-type]
         precision_noises = self._precision_noises(action_noise)
-        with th.no_grad():
-            if any(noise.precision_active for noise in precision_noises):
-                # NAF-P (appendix 1.2): mu and L of every env's current observation in one batched forward pass
-                out = self.naf_net(obs_tensor)
-                mu, chol = out.mu, out.chol.cpu().numpy()
-                if len(chol) != len(precision_noises):
-                    raise ValueError(f"{len(precision_noises)} PrecisionOUNoise objects for {len(chol)} envs")
-                for noise, env_chol in zip(precision_noises, chol, strict=True):
-                    noise.set_precision(cholesky=env_chol)
-            else:
-                mu = self.naf_net.mu(obs_tensor)
+        warmup = self.num_timesteps < learning_starts
+        if warmup:
+            # SB3's warm-up (uniform actions, then the noise below), with the noise laid out as for mu's actions
+            scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
+        else:
+            assert self._last_obs is not None, "self._last_obs was not set"
+            self.policy.set_training_mode(False)
+            obs_tensor, _ = self.policy.obs_to_tensor(self._last_obs)
+            with th.no_grad():
+                if any(noise.precision_active for noise in precision_noises):
+                    # NAF-P (appendix 1.2): mu and L of every env's current observation in one batched forward pass
+                    out = self.naf_net(obs_tensor)
+                    mu, chol = out.mu, out.chol.cpu().numpy()
+                    if len(chol) != len(precision_noises):
+                        raise ValueError(f"{len(precision_noises)} PrecisionOUNoise objects for {len(chol)} envs")
+                    for noise, env_chol in zip(precision_noises, chol, strict=True):
+                        noise.set_precision(cholesky=env_chol)
+                else:
+                    mu = self.naf_net.mu(obs_tensor)
+            # mu is n_envs x n (flat, n = all entries of the action); the env and scale_action need the space's shape
             scaled_action = mu.cpu().numpy().reshape((-1, *action_shape))
         if action_noise is not None:
-            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
-        if precision_noises:
+            noise_sample = np.asarray(action_noise())
+            if noise_sample.size in (scaled_action.size, scaled_action[0].size):
+                # A noise of the flat action (n entries: PrecisionOUNoise, whose precisions are n x n) or of the env's
+                # shape, one for all envs or one per env (VectorizedActionNoise): laid out like the (n_envs, *shape)
+                # action. Any other noise (a scalar) is broadcast, as SB3 does.
+                noise_sample = noise_sample.reshape((-1, *action_shape))
+            try:
+                scaled_action = np.clip(scaled_action + noise_sample, -1, 1)
+            except ValueError as error:
+                raise ValueError(
+                    f"action_noise() returned shape {noise_sample.shape}; with {len(scaled_action)} env(s) and actions of "
+                    f"shape {action_shape} it needs {scaled_action[0].size} entries (or that many per env, or a scalar)"
+                ) from error
+        if precision_noises and not warmup:
             self._log_exploration(precision_noises)
         return self.policy.unscale_action(scaled_action), scaled_action
 
@@ -427,15 +530,44 @@ class NAF(OffPolicyAlgorithm):
             "Remedies: lower learning_rate, set max_grad_norm (e.g. 10), loss='huber'."
         )
 
+    def default_total_timesteps(self) -> int:
+        """
+        What :meth:`learn` trains for without ``total_timesteps``: the env's ``n_timesteps`` in
+        ``zoo_configs/naf.yml`` (Pendulum-v1: 10k, Reacher-v5: 30k; packaged as
+        :mod:`sb3_naf.common.zoo_defaults`), looked up by the id of the env's Gymnasium spec, else
+        :data:`~sb3_naf.common.zoo_defaults.FALLBACK_TOTAL_TIMESTEPS` (100k; also for envs without a spec).
+
+        :return: number of env steps
+        """
+        assert self.env is not None, "You must set the environment before calling learn()"
+        spec = self.env.get_attr("spec", indices=[0])[0]
+        return zoo_defaults.default_total_timesteps(spec.id if spec is not None else None)
+
     def learn(
         self: SelfNAF,
-        total_timesteps: int,
+        total_timesteps: int | None = None,
         callback: MaybeCallback = None,
         log_interval: int = 4,
         tb_log_name: str = "NAF",
         reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
+        progress_bar: bool | None = None,
     ) -> SelfNAF:
+        """
+        Train for ``total_timesteps`` env steps (counted over all envs), as SB3's ``learn``.
+
+        :param total_timesteps: number of env steps to train for; ``None``: :meth:`default_total_timesteps`
+        :param callback: callback(s) called at every step with the state of the algorithm
+        :param log_interval: log every ``log_interval`` episodes
+        :param tb_log_name: name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: display a progress bar using tqdm and rich; ``None``: shown when the model was built in
+            the literal form ``NAF(env)`` and both packages are installed, not shown otherwise
+        :return: the trained model
+        """
+        if total_timesteps is None:
+            total_timesteps = self.default_total_timesteps()
+        if progress_bar is None:
+            progress_bar = self.literal_form and _progress_bar_available()
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -455,7 +587,9 @@ class NAF(OffPolicyAlgorithm):
         Save the model like SB3 (a zip file, ``.zip`` appended when the path has no suffix), atomically.
 
         The archive is built in memory and moved into place with ``os.replace``: if saving fails (an unpicklable
-        attribute, a full disk), an existing file at ``path`` is left intact instead of being truncated.
+        attribute, a full disk), an existing file at ``path`` is left intact instead of being truncated. The path is
+        corrected as SB3's ``save_util.open_path`` does it, with its warnings: where a folder has the archive's name,
+        the archive goes to ``<path>_2`` (repeatedly); missing parent folders are created.
 
         :param path: path to the file, or a file-like object (written directly)
         :param exclude: names of parameters that should be excluded in addition to the default ones
@@ -466,10 +600,16 @@ class NAF(OffPolicyAlgorithm):
             return
         target = pathlib.Path(path)
         if target.suffix == "":
-            target = target.with_suffix(".zip")
+            target = pathlib.Path(f"{target}.zip")
+        # SB3 saves beside a folder in the way; os.replace onto it would raise IsADirectoryError after the work
+        while target.is_dir():
+            warnings.warn(f"Path '{target}' is a folder. Will save instead to {target}_2")
+            target = pathlib.Path(f"{target}_2")
         archive = io.BytesIO()
         super().save(archive, exclude=exclude, include=include)
-        target.parent.mkdir(parents=True, exist_ok=True)
+        if not target.parent.exists():
+            warnings.warn(f"Path '{target.parent}' does not exist. Will create it.")
+            target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
         try:
             tmp.write_bytes(archive.getvalue())

@@ -5,6 +5,7 @@ from typing import Any, NamedTuple
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -36,7 +37,7 @@ def default_optimizer_kwargs(optimizer_class: type[th.optim.Optimizer]) -> dict[
 
 
 class NAFOutput(NamedTuple):
-    """All heads of a NAF network for a batch of ``B`` observations (``n`` = action dimension)."""
+    """All heads of a NAF network for a batch of ``B`` observations (``n`` = number of entries of the action space)."""
 
     value: th.Tensor  #: ``V(x)``, ``B x 1``
     mu: th.Tensor  #: ``mu(x)`` in the scaled ``[-1, 1]`` action space, ``B x n``
@@ -65,7 +66,7 @@ class NAFNetwork(BaseModel):
     ``argmax_u Q = mu``). Its ``n (n + 1) / 2`` entries come from a linear head; the diagonal is exponentiated.
 
     :param observation_space: observation space
-    :param action_space: Box action space of dimension ``n``
+    :param action_space: Box action space of any shape, with ``n`` entries (the heads use the flattened action)
     :param features_extractor: network turning observations into ``features_dim`` features
     :param features_dim: number of features
     :param net_arch: a list of hidden sizes for one trunk shared by the three heads, or a dict
@@ -101,7 +102,9 @@ class NAFNetwork(BaseModel):
         self.batch_norm = batch_norm
         self.features_dim = features_dim
         self.log_diag_bounds = log_diag_bounds
-        n = int(action_space.shape[0])
+        # n = the number of action entries (a (2, 2) Box has n = 4): mu and L act on the flattened action, as SB3's
+        # replay buffer stores it. ``action_space.shape[0]`` would size them for 2 entries of a (2, 2) space.
+        n = get_action_dim(action_space)
         self.action_dim = n
 
         self.input_bn: nn.Module = nn.BatchNorm1d(features_dim) if batch_norm else nn.Identity()
@@ -206,11 +209,11 @@ class NAFNetwork(BaseModel):
     def q_value(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """
         :param obs: batch of ``B`` observations
-        :param actions: scaled actions in ``[-1, 1]``, ``B x n``
+        :param actions: scaled actions in ``[-1, 1]``, ``B x n`` or ``B x action_space.shape`` (flattened here)
         :return: ``Q(x, u)``, ``B x 1``
         """
         out = self(obs)
-        return out.value + advantage(actions, out.mu, out.chol)
+        return out.value + advantage(actions.reshape(len(actions), self.action_dim), out.mu, out.chol)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -350,7 +353,8 @@ class NAFPolicy(BasePolicy):
     def q_value(self, obs: PyTorchObs, actions: th.Tensor) -> th.Tensor:
         """
         :param obs: batch of ``B`` observations
-        :param actions: scaled actions in ``[-1, 1]``, ``B x n``
+        :param actions: scaled actions in ``[-1, 1]``, ``B x n`` (``n`` entries of the action space, flattened) or
+            ``B x action_space.shape``
         :return: ``Q(x, u)``, ``B x 1``
         """
         return self.naf_net.q_value(obs, actions)
