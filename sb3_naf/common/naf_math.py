@@ -104,11 +104,14 @@ def mu_saturation_penalty(mu_preact: th.Tensor, threshold: float) -> th.Tensor:
     Penalty keeping the pre-tanh activation of ``mu`` where tanh still passes gradient.
 
     ``mu = tanh(z)``: once ``|z|`` is large, ``dA/dz = dA/dmu * (1 - mu^2)`` vanishes and ``mu`` is stuck
-    at the bound for good, even when the optimum moves inside. ``mean(relu(|z| - threshold)^2)`` is zero
-    in the useful range (``threshold = 3`` still allows ``|mu| = 0.995``) and pulls ``z`` back outside it.
+    at the bound for good, even when the optimum moves inside. The penalty,
+    ``mean over the batch of sum_i relu(|z_i| - threshold)^2``, is zero in the useful range (``threshold = 3``
+    still allows ``|mu| = 0.995``) and pulls ``z`` back outside it. It sums over the ``n`` action dimensions
+    (a per-dimension weight): each saturated dimension gets the same restoring gradient whatever ``n``, where a
+    mean over dimensions would weaken it ``1/n``.
 
     :param mu_preact: ``z``, shape ``B x n``
     :param threshold: ``|z|`` above which the penalty applies
-    :return: scalar penalty
+    :return: scalar penalty (``NAF`` multiplies it by ``mu_penalty_coef``)
     """
     return th.relu(mu_preact.abs() - threshold).square().sum(dim=1).mean()
