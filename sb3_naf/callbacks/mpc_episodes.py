@@ -16,6 +16,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
+from sb3_naf.common.buffers import ImaginationReplayBuffer
 from sb3_naf.common.env_util import EnvFactory, rebuild_env
 from sb3_naf.common.utils import derive_seed, in_process_envs
 
@@ -214,9 +215,11 @@ class MPCEpisodeCallback(BaseCallback):
         buffer = model.replay_buffer
         # Only a flat (or n-step) ReplayBuffer can take whole episodes written at an episode boundary: HER keeps its own
         # episode bookkeeping per env, and optimize_memory_usage stores next_obs as the following row.
-        if type(buffer) not in (ReplayBuffer, NStepReplayBuffer):
+        # (ImaginationReplayBuffer stores its real part as a ReplayBuffer does: MPC episodes are real data.)
+        if type(buffer) not in (ReplayBuffer, NStepReplayBuffer, ImaginationReplayBuffer):
             raise TypeError(
-                f"MPCEpisodeCallback writes MPC episodes into a ReplayBuffer or NStepReplayBuffer, not {type(buffer).__name__}"
+                "MPCEpisodeCallback writes MPC episodes into a ReplayBuffer, NStepReplayBuffer or ImaginationReplayBuffer, "
+                f"not {type(buffer).__name__}"
             )
         assert buffer is not None
         if buffer.optimize_memory_usage:

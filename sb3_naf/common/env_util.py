@@ -7,11 +7,12 @@ anywhere downstream.
 
 import dataclasses
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.wrappers import ClipAction, RescaleAction
+from gymnasium.wrappers import ClipAction, RescaleAction, TransformAction, TransformObservation, TransformReward
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
@@ -137,3 +138,71 @@ def rebuild_env(training_env: VecEnv, user: str, env_factory: EnvFactory | None 
                 "a function that builds the env as the training env was built"
             )
     return env
+
+
+#: Wrappers that change nothing a model step must reproduce (SB3's Monitor, Gymnasium's checks and time limit: an
+#: imagined rollout is cut after ``l`` steps by the caller, and its cut-off is a truncation anyway).
+_PASS_THROUGH_WRAPPERS: tuple[type, ...] = (
+    Monitor,
+    gym.wrappers.TimeLimit,
+    gym.wrappers.OrderEnforcing,
+    gym.wrappers.PassiveEnvChecker,
+)
+
+
+class WrapperTransforms:
+    """
+    The pure functions of a wrapper chain, for models of the simulator under it (imagination on the true model): a
+    wrapped env's action to the simulator's (each ``TransformAction``'s ``action()``, outermost first), the simulator's
+    observation and reward to the wrapped env's (each ``TransformObservation`` / ``TransformReward``, innermost
+    first). Stateful wrappers (``TimeAwareObservation``, ``NormalizeObservation``, ``NormalizeReward``, frame stacks)
+    and any other wrapper cannot be reproduced from a state and are refused.
+
+    :param env: the (possibly wrapped) env
+    :param user: who needs the transforms, for the error message
+    :raise ValueError: for a wrapper that cannot be reproduced
+    """
+
+    def __init__(self, env: gym.Env, user: str) -> None:
+        chain: list[gym.Wrapper] = []
+        inner: gym.Env = env
+        while isinstance(inner, gym.Wrapper):
+            chain.append(inner)
+            inner = inner.env
+        supported = (*_PASS_THROUGH_WRAPPERS, TransformAction, TransformObservation, TransformReward)
+        for wrapper in chain:
+            if not isinstance(wrapper, supported):
+                raise ValueError(
+                    f"{user} reproduces the env's steps from simulator states and cannot reproduce the wrapper "
+                    f"{type(wrapper).__name__} (supported: pure TransformAction / TransformObservation / TransformReward "
+                    "wrappers such as RescaleAction, FlattenObservation, ClipReward, and Monitor / TimeLimit)"
+                )
+        #: outermost first
+        self._actions = [w for w in chain if isinstance(w, TransformAction)]
+        #: innermost first
+        self._observations = [w for w in reversed(chain) if isinstance(w, TransformObservation)]
+        self._rewards = [w for w in reversed(chain) if isinstance(w, TransformReward)]
+
+    @property
+    def identity(self) -> bool:
+        """True when the env's actions, observations and rewards are the simulator's."""
+        return not (self._actions or self._observations or self._rewards)
+
+    def action_to_simulator(self, action: np.ndarray) -> np.ndarray:
+        """:param action: (m,) in the wrapped env's units :return: (m,) what the simulator gets"""
+        for wrapper in self._actions:
+            action = wrapper.action(action)
+        return np.asarray(action)
+
+    def observation_from_simulator(self, observation: np.ndarray) -> np.ndarray:
+        """:param observation: the unwrapped env's observation :return: the wrapped env's"""
+        for wrapper in self._observations:
+            observation = wrapper.observation(observation)
+        return np.asarray(observation)
+
+    def reward_from_simulator(self, reward: float) -> float:
+        """:param reward: the unwrapped env's reward :return: the wrapped env's"""
+        value: Any = reward
+        for wrapper in self._rewards:
+            value = wrapper.reward(value)
+        return float(value)

@@ -1,6 +1,18 @@
-"""Dynamics models behind one interface (:class:`DynamicsModel`): the true MuJoCo simulator (:class:`MujocoModel`)."""
+"""
+Dynamics models behind one interface (:class:`DynamicsModel`): the true MuJoCo simulator (:class:`MujocoModel`) and a
+learned probabilistic ensemble on observations (:class:`EnsembleModel`).
+"""
 
-from sb3_naf.dynamics.base import DynamicsModel, RewardExpansion, StepResult
+from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts, RewardExpansion, StepResult
+from sb3_naf.dynamics.ensemble import EnsembleModel
 from sb3_naf.dynamics.mujoco_model import MujocoModel
 
-__all__ = ["DynamicsModel", "MujocoModel", "RewardExpansion", "StepResult"]
+__all__ = [
+    "DynamicsModel",
+    "EnsembleModel",
+    "ImaginationStarts",
+    "ImaginedRollouts",
+    "MujocoModel",
+    "RewardExpansion",
+    "StepResult",
+]

@@ -7,7 +7,8 @@ own representation (for :class:`~sb3_naf.dynamics.MujocoModel` the MuJoCo state 
 """
 
 from abc import ABC, abstractmethod
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -41,6 +42,54 @@ class RewardExpansion(NamedTuple):
     ruu: np.ndarray
     #: (T, m, n)
     rux: np.ndarray
+
+
+class ImaginationStarts(NamedTuple):
+    """
+    Start points of ``m`` imagination rollouts, as recorded from real transitions (the paper's B_old).
+
+    Every model gets the observations and their time index; a model of the simulator (``records_simulator_state``)
+    also gets what :meth:`DynamicsModel.record_state` recorded at that step and at the step before, with the action
+    taken in between, so it can put private simulator data into exactly the real env's condition.
+    """
+
+    #: (m, *obs_shape) the real (wrapped) env's observations, as SB3 stores them
+    observations: np.ndarray
+    #: (m,) step index of each observation in its episode (0 after a reset): time-varying models need it
+    time_steps: np.ndarray
+    #: (m, record_dim) ``record_state`` after the step that produced the observation (None: the model records none)
+    records: np.ndarray | None = None
+    #: (m, record_dim) ``record_state`` before that step (rows of reset starts are unused)
+    previous_records: np.ndarray | None = None
+    #: (m, action_dim) the action of that step in the wrapped env's units (rows of reset starts are unused)
+    previous_actions: np.ndarray | None = None
+    #: (m,) True where the observation is the first of an episode (it came from a reset, not a step)
+    is_reset: np.ndarray | None = None
+
+
+class ImaginedRollouts(NamedTuple):
+    """
+    ``m`` closed-loop rollouts of ``l`` steps; step ``t`` of rollout ``i`` is valid where ``valid[i, t]`` (a rollout
+    stops after its first termination).
+    """
+
+    #: (m, l, *obs_shape)
+    observations: np.ndarray
+    #: (m, l, action_dim) in the wrapped env's units
+    actions: np.ndarray
+    #: (m, l)
+    rewards: np.ndarray
+    #: (m, l, *obs_shape)
+    next_observations: np.ndarray
+    #: (m, l) bool
+    terminated: np.ndarray
+    #: (m, l) bool
+    valid: np.ndarray
+
+
+#: (obs (B, *obs_shape), rollout indices (B,) into the m starts) -> actions (B, action_dim) in the wrapped env's
+#: units: the behaviour policy of the rollouts still running (the indices keep each rollout's own noise process)
+RolloutPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class DynamicsModel(ABC):
@@ -140,6 +189,47 @@ class DynamicsModel(ABC):
         :param actions: (T, action_dim)
         """
 
+    #: whether imagination records simulator states for this model (:meth:`record_state`); False: observations are
+    #: its states (models learned on observations)
+    records_simulator_state: bool = False
+
+    def record_state(self, env: Any) -> np.ndarray:
+        """
+        What to record of a real env after each step so that :meth:`imagine` can start from there (models with
+        ``records_simulator_state``).
+
+        :param env: one env of the training VecEnv (in-process)
+        :return: (record_dim,)
+        """
+        raise NotImplementedError(f"{type(self).__name__} imagines from observations and records no simulator state")
+
+    def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
+        """
+        Closed-loop rollouts of ``length`` steps under ``policy`` from each start (imagination, Algorithm 2). This
+        default treats observations as states (a model learned on observations): ``step`` from the observations,
+        stopping a rollout at its first predicted termination.
+
+        :param starts: ``m`` start points
+        :param policy: the behaviour policy, (obs, rollout indices) -> actions in the env's units
+        :param length: l, the rollout length
+        :return: the rollouts, arrays of shape (m, l, ...)
+        """
+        obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
+        m = len(obs)
+        out = _empty_rollouts(m, length, obs.shape[1:], self.action_dim)
+        alive = np.ones(m, dtype=bool)
+        for t in range(length):
+            idx = np.flatnonzero(alive)
+            if len(idx) == 0:
+                break
+            actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
+            result = self.step(obs[idx], actions)
+            next_obs = np.asarray(result.next_states, dtype=np.float64)
+            _write_step(out, t, idx, obs[idx], actions, result.rewards, next_obs, result.terminated)
+            obs[idx] = next_obs
+            alive[idx] = ~np.asarray(result.terminated, dtype=bool)
+        return out
+
     def final_reward_expansion(self, state: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """
         A reward on the state reached after the last action (the appendix's r_{xx,T}); none by default.
@@ -149,3 +239,34 @@ class DynamicsModel(ABC):
         """
         n = getattr(self, "tangent_dim", self.state_dim)
         return 0.0, np.zeros(n), np.zeros((n, n))
+
+
+def _empty_rollouts(m: int, length: int, obs_shape: tuple[int, ...], action_dim: int) -> ImaginedRollouts:
+    """Zero-filled rollout arrays with no valid step."""
+    return ImaginedRollouts(
+        np.zeros((m, length, *obs_shape)),
+        np.zeros((m, length, action_dim)),
+        np.zeros((m, length)),
+        np.zeros((m, length, *obs_shape)),
+        np.zeros((m, length), dtype=bool),
+        np.zeros((m, length), dtype=bool),
+    )
+
+
+def _write_step(
+    out: ImaginedRollouts,
+    t: int,
+    idx: np.ndarray,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_obs: np.ndarray,
+    terminated: np.ndarray,
+) -> None:
+    """Step ``t`` of the rollouts ``idx`` (arrays over ``idx``)."""
+    out.observations[idx, t] = obs
+    out.actions[idx, t] = actions
+    out.rewards[idx, t] = rewards
+    out.next_observations[idx, t] = next_obs
+    out.terminated[idx, t] = terminated
+    out.valid[idx, t] = True

@@ -5,6 +5,8 @@ whole env step, and the env's reward as a function of states.
 """
 
 import contextlib
+import dataclasses
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -12,11 +14,24 @@ import numpy as np
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from mujoco import rollout as mj_rollout
 
-from sb3_naf.dynamics.base import DynamicsModel, RewardExpansion, StepResult
+from sb3_naf.common.env_util import WrapperTransforms
+from sb3_naf.dynamics.base import (
+    DynamicsModel,
+    ImaginationStarts,
+    ImaginedRollouts,
+    RewardExpansion,
+    RolloutPolicy,
+    StepResult,
+    _empty_rollouts,
+    _write_step,
+)
 from sb3_naf.dynamics.rewards import StateRewardFn, TerminationFn, state_reward_functions
 
 #: The state layout: what ``mujoco.rollout`` carries between steps (time, qpos, qvel, act, plugin state).
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+#: What imagination records of a real env: the full integration state (FULLPHYSICS + controls, warm start, ...),
+#: with which a second MjData reproduces the real env's next step bit for bit.
+RECORD_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 class MujocoModel(DynamicsModel):
@@ -41,6 +56,9 @@ class MujocoModel(DynamicsModel):
     :param hessian_eps: step of the second differences of the reward (larger: second differences lose digits)
     :param reward_hessian: ``"gauss-newton"`` (default, fast) or ``"full"`` (second differences of the whole step),
         see :meth:`reward_expansion`
+    :param require_reward: False builds the model also for an env without a known state-space reward (what
+        :meth:`imagine` needs on Gymnasium's envs, which steps the env's own code): then only the methods that need
+        the reward (``step``, ``rollout``, ``reward_expansion``, iLQG / MPC) raise, asking for ``reward_fn``
     """
 
     def __init__(
@@ -53,6 +71,7 @@ class MujocoModel(DynamicsModel):
         hessian_eps: float = 1e-4,
         reward_hessian: str = "gauss-newton",
         fd_method: str = "central",
+        require_reward: bool = True,
     ) -> None:
         base = env.unwrapped
         if not isinstance(base, MujocoEnv):
@@ -75,6 +94,9 @@ class MujocoModel(DynamicsModel):
         self._reward_inputs: np.ndarray | None = None
         self._linearization_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.env = base
+        #: the env as given, wrappers included: imagination reproduces its (pure) wrappers
+        self.wrapped_env = env
+        self._imagination: tuple[Any, Any, list[mujoco.MjData]] | None = None
         self.model = model
         self.frame_skip = int(base.frame_skip)
         self.nq, self.nv, self.na = model.nq, model.nv, model.na
@@ -99,9 +121,13 @@ class MujocoModel(DynamicsModel):
         self._act = slice(1 + self.nq + self.nv, 1 + self.nq + self.nv + self.na)
         builtin_reward, builtin_termination = state_reward_functions(base)
         if reward_fn is None and builtin_reward is None:
-            raise ValueError(
-                f"No state-space reward is known for {type(base).__name__}: pass reward_fn(states, actions, next_states)"
-            )
+            message = f"No state-space reward is known for {type(base).__name__}: pass reward_fn(states, actions, next_states)"
+            if require_reward:
+                raise ValueError(message)
+
+            def builtin_reward(states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+                raise ValueError(message)
+
         self.reward_fn: StateRewardFn = reward_fn or builtin_reward  # type: ignore[assignment]
         self.termination_fn: TerminationFn = termination_fn or builtin_termination
 
@@ -443,6 +469,154 @@ class MujocoModel(DynamicsModel):
         if cache is not None and np.array_equal(cache[0], states) and np.array_equal(cache[1], actions):
             return cache[2], cache[3]
         return self.linearize(states, actions)
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # Imagination (Algorithm 2's rollouts on the true model)
+    records_simulator_state = True
+
+    def record_state(self, env: Any) -> np.ndarray:
+        """:return: the env's ``mjSTATE_INTEGRATION`` vector, (record_dim,): what reproduces its next step exactly"""
+        data = env.unwrapped.data
+        record = np.empty(mujoco.mj_stateSize(self.model, RECORD_SPEC))
+        mujoco.mj_getState(self.model, data, record, RECORD_SPEC)
+        return record
+
+    def _imagination_setup(self) -> tuple[WrapperTransforms, Any, list[mujoco.MjData]]:
+        """The wrapper transforms, a private copy of the unwrapped env (for envs without state functions), MjDatas."""
+        if self._imagination is None:
+            transforms = WrapperTransforms(self.wrapped_env, "Imagination on the true model")
+            private = None
+            if not hasattr(self.env, "observation_from_state"):
+                spec = self.env.spec
+                if spec is None:
+                    raise ValueError(
+                        f"Imagination on the true model steps a private copy of {type(self.env).__name__}, which is made "
+                        "from its Gymnasium spec: make the env with gym.make"
+                    )
+                private = gym.make(dataclasses.replace(spec, additional_wrappers=())).unwrapped
+                private.reset(seed=0)
+            self._imagination = (transforms, private, [])
+        return self._imagination
+
+    def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
+        """
+        Closed-loop rollouts on the true simulator whose transitions are the real env's, number for number.
+
+        - The ``sb3_naf/`` domains (observation, reward and termination are functions of the state): all ``m``
+          rollouts advance in one batched ``mujoco.rollout`` call per step, from the recorded states.
+        - Any other MuJoCo env (Gymnasium's v5 envs): each rollout steps a private copy of the env with the env's own
+          ``step`` on its own MjData, first put into the real env's condition by replaying the recorded previous step
+          (quantities outside the state vector, such as Reacher-v5's body positions that its reward reads before
+          simulating, are then the real env's too); the replayed observation is checked against the recorded one.
+
+        The env's pure wrappers (``RescaleAction``, ``TransformObservation``, ``TransformReward`` families) are applied
+        as the training env applies them; others are refused.
+
+        :param starts: start points with ``records`` / ``previous_records`` / ``previous_actions`` / ``is_reset``
+        :param policy: (obs, rollout indices) -> actions in the wrapped env's units
+        :param length: l
+        :return: the rollouts (m, l, ...), observations and actions in the wrapped env's units
+        """
+        if starts.records is None:
+            raise ValueError("MujocoModel.imagine needs the recorded simulator states of the starts (record_state)")
+        transforms, private, datas = self._imagination_setup()
+        if private is None:
+            return self._imagine_batched(starts, policy, length, transforms)
+        return self._imagine_exact(starts, policy, length, transforms, private, datas)
+
+    def _full_states(self, records: np.ndarray) -> np.ndarray:
+        """(m, record_dim) integration states -> (m, state_dim) FULLPHYSICS states"""
+        data = self._datas[0]
+        out = np.empty((len(records), self.state_dim))
+        for i, record in enumerate(records):
+            mujoco.mj_setState(self.model, data, record, RECORD_SPEC)
+            mujoco.mj_getState(self.model, data, out[i], STATE_SPEC)
+        return out
+
+    def _imagine_batched(
+        self, starts: ImaginationStarts, policy: RolloutPolicy, length: int, transforms: WrapperTransforms
+    ) -> ImaginedRollouts:
+        states = self._full_states(np.asarray(starts.records))
+        obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
+        m = len(states)
+        out = _empty_rollouts(m, length, obs.shape[1:], self.action_dim)
+        alive = np.ones(m, dtype=bool)
+        for t in range(length):
+            idx = np.flatnonzero(alive)
+            if len(idx) == 0:
+                break
+            actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
+            sim_actions = actions if transforms.identity else np.stack([transforms.action_to_simulator(a) for a in actions])
+            result = self.step(states[idx], sim_actions)
+            next_obs = self.env.observation_from_state(result.next_states)  # type: ignore[attr-defined]
+            rewards = result.rewards
+            if not transforms.identity:
+                next_obs = np.stack([transforms.observation_from_simulator(o) for o in next_obs])
+                rewards = np.array([transforms.reward_from_simulator(r) for r in rewards])
+            _write_step(out, t, idx, obs[idx], actions, rewards, next_obs, result.terminated)
+            states[idx], obs[idx] = result.next_states, next_obs
+            alive[idx] = ~np.asarray(result.terminated, dtype=bool)
+        return out
+
+    def _imagine_exact(
+        self,
+        starts: ImaginationStarts,
+        policy: RolloutPolicy,
+        length: int,
+        transforms: WrapperTransforms,
+        private: Any,
+        datas: list[mujoco.MjData],
+    ) -> ImaginedRollouts:
+        obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
+        m = len(obs)
+        while len(datas) < m:
+            datas.append(mujoco.MjData(self.model))
+        records = np.asarray(starts.records)
+        is_reset = np.zeros(m, dtype=bool) if starts.is_reset is None else np.asarray(starts.is_reset, dtype=bool)
+        if not np.all(is_reset) and (starts.previous_records is None or starts.previous_actions is None):
+            raise ValueError("MujocoModel.imagine needs previous_records and previous_actions for starts after a step")
+        own_data = private.data
+        dtype = self.wrapped_env.action_space.dtype
+        try:
+            for i in range(m):
+                # Put MjData i into the real env's condition after the step that produced observation i.
+                data = datas[i]
+                if is_reset[i]:  # a reset sets the state and runs mj_forward (MujocoEnv.set_state)
+                    mujoco.mj_setState(self.model, data, records[i], RECORD_SPEC)
+                    mujoco.mj_forward(self.model, data)
+                    continue
+                mujoco.mj_setState(self.model, data, starts.previous_records[i], RECORD_SPEC)  # type: ignore[index]
+                private.data = data
+                previous_action = np.asarray(starts.previous_actions[i], dtype=dtype)  # type: ignore[index]
+                replayed, *_ = private.step(transforms.action_to_simulator(previous_action))
+                replayed = transforms.observation_from_simulator(replayed)
+                if not np.allclose(replayed, obs[i], rtol=1e-6, atol=1e-6):
+                    raise ValueError(
+                        f"Replaying the recorded step of {type(self.env).__name__} does not reproduce the recorded "
+                        "observation: the env has state outside MuJoCo's (randomness or Python attributes in step), so "
+                        "imagination on the true model cannot reproduce it"
+                    )
+            out = _empty_rollouts(m, length, obs.shape[1:], self.action_dim)
+            alive = np.ones(m, dtype=bool)
+            for t in range(length):
+                idx = np.flatnonzero(alive)
+                if len(idx) == 0:
+                    break
+                actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
+                next_obs = np.empty((len(idx), *obs.shape[1:]))
+                rewards, terminated = np.empty(len(idx)), np.zeros(len(idx), dtype=bool)
+                for j, i in enumerate(idx.tolist()):
+                    private.data = datas[i]
+                    # in the action space's dtype, as SB3 steps the env (Reacher-v5's control cost is computed in it)
+                    o, r, term, _, _ = private.step(transforms.action_to_simulator(actions[j].astype(dtype)))
+                    next_obs[j] = transforms.observation_from_simulator(o)
+                    rewards[j], terminated[j] = transforms.reward_from_simulator(r), term
+                _write_step(out, t, idx, obs[idx], actions, rewards, next_obs, terminated)
+                obs[idx] = next_obs
+                alive[idx] = ~terminated
+        finally:
+            private.data = own_data
+        return out
 
     def close(self) -> None:
         """Stop the rollout thread pool."""

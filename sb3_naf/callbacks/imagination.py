@@ -1,0 +1,408 @@
+"""
+Imagination rollouts (the paper's Algorithm 2): short closed-loop rollouts of the current policy, with its exploration
+noise, from states of the most recent real episodes, simulated by a dynamics model and written into the imagined part
+of an :class:`~sb3_naf.common.buffers.ImaginationReplayBuffer`. The algorithm trains on them through its own
+``train()``, so NAF, TD3, SAC and DDPG all work.
+"""
+
+import copy
+from collections import deque
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+from sb3_naf.common.buffers import ImaginationReplayBuffer
+from sb3_naf.common.env_util import TRANSPARENT_VEC_WRAPPERS, vec_env_layers
+from sb3_naf.common.utils import derive_seed, in_process_envs
+from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts
+
+#: an int, or a function of the algorithm's ``num_timesteps`` (a schedule)
+Schedule = int | Callable[[int], int]
+
+# Keys of the streams derived from the seed (sb3_naf.common.utils.derive_seed).
+_SEED_STARTS, _SEED_NOISE, _SEED_DYNAMICS = 11, 12, 13
+
+
+class _Start(NamedTuple):
+    """One recorded start point: an observation of a real episode and what the model needs to start from it."""
+
+    observation: np.ndarray
+    time_step: int
+    record: np.ndarray | None
+    previous_record: np.ndarray | None
+    previous_action: np.ndarray | None
+    is_reset: bool
+
+
+def _value(schedule: Schedule, num_timesteps: int) -> int:
+    return int(schedule(num_timesteps) if callable(schedule) else schedule)
+
+
+class ImaginationRolloutCallback(BaseCallback):
+    """
+    Every ``rollout_freq`` env steps, ``n_rollouts`` start states are drawn uniformly from the last
+    ``recent_episodes`` real episodes (the paper's B_old), rolled ``rollout_length`` steps forward by the dynamics
+    model with the current policy plus its exploration noise (NAF and TD3/DDPG: ``predict`` + the algorithm's
+    ``action_noise``, one noise process per rollout, NAF-P precisions included; SAC: its own sampling,
+    ``predict(deterministic=False)``), and written into the imagined part of the replay buffer. A rollout stops at
+    its first predicted termination; its cut-off after ``rollout_length`` steps is a truncation (it bootstraps),
+    never a termination. Rollouts start once ``learning_starts`` real steps are collected (the policy then learns).
+
+    Needs the algorithm built with ``replay_buffer_class=ImaginationReplayBuffer`` (the schedule of real vs imagined
+    minibatches is the buffer's: ``**paper_schedule(I, l)`` for Algorithm 2's I real + I * l imagined updates per env
+    step, or ``real_ratio`` for MBPO-style mixed minibatches), flat ``Box`` observations, ``n_steps=1``.
+
+    Real samples are counted honestly: ``num_timesteps`` and the real buffer hold env steps only; imagined data is
+    logged apart: ``imagination/transitions``, ``imagination/rollouts``, ``imagination/reward_mean`` (last batch),
+    ``imagination/terminations``, ``imagination/size``, ``imagination/real_sampled``, ``imagination/imagined_sampled``
+    (rows the algorithm's minibatches took from each part), ``imagination/active``.
+
+    :param dynamics: ``"true"`` for the true MuJoCo simulator (:class:`~sb3_naf.dynamics.MujocoModel` of the training
+        env, whose simulator states are recorded as real transitions happen: in-process envs only), or a
+        :class:`~sb3_naf.dynamics.DynamicsModel` (a ``MujocoModel``, or a model learned on observations such as
+        :class:`~sb3_naf.dynamics.EnsembleModel`, which is then retrained on the real buffer, see
+        ``model_train_freq``)
+    :param rollout_length: l [paper: 10 on reacher and canada2d, 5 on gripper and cheetah]; int or schedule
+    :param n_rollouts: m, rollouts per batch; int or schedule of ``num_timesteps``
+    :param rollout_freq: k, env steps (summed over envs) between batches; int or schedule. The defaults (l = m = k =
+        10) write l imagined transitions per real step, what Algorithm 2's I * l imagined updates per step consume
+    :param recent_episodes: N, the start states come from the last N real episodes (plus those in progress)
+    :param stop_after_episodes: no more rollouts after this many real episodes (the paper switched imagination off
+        after 130 episodes on gripper, where it made learning diverge); None: never
+    :param model_train_freq: for a model with ``fit_replay_buffer`` (learned models): refit it on the real buffer
+        every this many env steps (first fit at ``learning_starts``); rollouts wait for the first fit
+    :param model_train_kwargs: keyword arguments of ``fit_replay_buffer``
+    :param seed: seed of the start sampling, the rollouts' noise and an unseeded learned model (default: the
+        algorithm's seed; None: OS entropy). Same seed, same run: the buffers are reproduced bit for bit
+    :param verbose: 1 prints one line per batch
+    """
+
+    def __init__(
+        self,
+        dynamics: str | DynamicsModel = "true",
+        rollout_length: Schedule = 10,
+        n_rollouts: Schedule = 10,
+        rollout_freq: Schedule = 10,
+        recent_episodes: int = 5,
+        stop_after_episodes: int | None = None,
+        model_train_freq: int = 1000,
+        model_train_kwargs: dict[str, Any] | None = None,
+        seed: int | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if not (dynamics == "true" or isinstance(dynamics, DynamicsModel)):
+            raise ValueError(f"dynamics must be 'true' or a DynamicsModel, got {dynamics!r}")
+        for name, value in (("rollout_length", rollout_length), ("n_rollouts", n_rollouts), ("rollout_freq", rollout_freq)):
+            if not callable(value) and int(value) < 1:
+                raise ValueError(f"{name} must be >= 1 (or a schedule), got {value}")
+        if recent_episodes < 1:
+            raise ValueError(f"recent_episodes must be >= 1, got {recent_episodes}")
+        if model_train_freq < 1:
+            raise ValueError(f"model_train_freq must be >= 1, got {model_train_freq}")
+        self.dynamics_arg = dynamics
+        self.dynamics: DynamicsModel | None = dynamics if isinstance(dynamics, DynamicsModel) else None
+        self.rollout_length = rollout_length
+        self.n_rollouts = n_rollouts
+        self.rollout_freq = rollout_freq
+        self.recent_episodes = int(recent_episodes)
+        self.stop_after_episodes = stop_after_episodes
+        self.model_train_freq = int(model_train_freq)
+        self.model_train_kwargs = dict(model_train_kwargs or {})
+        self.seed = seed
+        #: counters (also logged)
+        self.n_transitions = 0
+        self.n_rollouts_done = 0
+        self.n_terminations = 0
+        self.n_real_episodes = 0
+        self.n_model_fits = 0
+        self.last_reward_mean = float("nan")
+        self._envs: list[Any] = []
+        self._episodes: deque[tuple[int, list[_Start]]] = deque()
+        self._episode_ids: list[int] = []
+        self._next_episode_id = 0
+        self._time_steps = np.zeros(0, dtype=int)
+        self._last_records: list[np.ndarray | None] = []
+        self._steps_since_rollout = 0
+        self._steps_since_fit = 0
+        self._fitted = True
+        self.rng = np.random.default_rng()
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # Set-up
+    @property
+    def algo(self) -> OffPolicyAlgorithm:
+        """The algorithm (an off-policy one, checked at set-up)."""
+        assert isinstance(self.model, OffPolicyAlgorithm)
+        return self.model
+
+    @property
+    def base_seed(self) -> int | None:
+        """The seed of the callback's streams: ``seed``, else the algorithm's (None: OS entropy)."""
+        return self.seed if self.seed is not None else getattr(self.model, "seed", None)
+
+    def _init_callback(self) -> None:
+        model = self.model
+        if not isinstance(model, OffPolicyAlgorithm):
+            raise TypeError(f"ImaginationRolloutCallback needs an off-policy algorithm, got {type(model).__name__}")
+        buffer = model.replay_buffer
+        if not isinstance(buffer, ImaginationReplayBuffer):
+            raise TypeError(
+                "ImaginationRolloutCallback writes imagined transitions into an ImaginationReplayBuffer (sb3_naf.common."
+                f"buffers), which keeps them apart from the real ones; the algorithm has a {type(buffer).__name__}. "
+                "Build it with replay_buffer_class=ImaginationReplayBuffer, or **paper_schedule(I, l) for Algorithm 2's "
+                "update schedule (HER and n-step buffers are not supported with imagination)"
+            )
+        if getattr(model, "n_steps", 1) != 1:
+            raise ValueError("ImaginationRolloutCallback needs n_steps=1: imagined rollouts are written as 1-step rows")
+        env = model.get_env()
+        assert env is not None
+        if not isinstance(env.observation_space, spaces.Box):
+            raise ValueError(f"ImaginationRolloutCallback needs a Box observation space, got {env.observation_space}")
+        for layer in vec_env_layers(env):
+            if not isinstance(layer, TRANSPARENT_VEC_WRAPPERS):
+                raise ValueError(
+                    f"ImaginationRolloutCallback cannot imagine through the VecEnv wrapper {type(layer).__name__}: the "
+                    "stored observations would not be the model's"
+                )
+        if self.dynamics_arg == "true":
+            from sb3_naf.dynamics.mujoco_model import MujocoModel
+
+            envs = in_process_envs(env, "ImaginationRolloutCallback(dynamics='true'), which records simulator states,")
+            self.dynamics = MujocoModel(envs[0], require_reward=False)  # imagine() steps the env's own code
+        assert self.dynamics is not None
+        self._check_dynamics(self.dynamics, env)
+        if self.dynamics.records_simulator_state:
+            self._envs = in_process_envs(env, "ImaginationRolloutCallback, which records simulator states,")
+        self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))
+        if callable(getattr(self.dynamics, "seed", None)) and getattr(self.dynamics, "user_seeded", True) is False:
+            self.dynamics.seed(derive_seed(self.base_seed, _SEED_DYNAMICS))  # type: ignore[attr-defined]
+        self._fitted = not callable(getattr(self.dynamics, "fit_replay_buffer", None)) or bool(
+            getattr(self.dynamics, "is_fitted", False)
+        )
+
+    def _check_dynamics(self, dynamics: DynamicsModel, env: Any) -> None:
+        action_shape = env.action_space.shape
+        if dynamics.action_dim != int(np.prod(action_shape)):
+            raise ValueError(
+                f"The dynamics model has action_dim={dynamics.action_dim}, the env's actions have shape {action_shape}"
+            )
+        if not dynamics.records_simulator_state and dynamics.state_dim != int(np.prod(env.observation_space.shape)):
+            raise ValueError(
+                f"The dynamics model's states have {dynamics.state_dim} entries, the env's observations have shape "
+                f"{env.observation_space.shape}: a model learned on observations must predict the env's observations"
+            )
+
+    def _on_training_start(self) -> None:
+        env = self.model.get_env()
+        assert env is not None
+        n_envs = env.num_envs
+        self._episode_ids = [self._new_episode() for _ in range(n_envs)]
+        self._time_steps = np.zeros(n_envs, dtype=int)
+        self._last_records = [None] * n_envs
+        fresh = self.model.num_timesteps == 0  # SB3 reset the envs in _setup_learn
+        model = self.model
+        last = model._last_original_obs if model._vec_normalize_env is not None else model._last_obs
+        obs = np.asarray(last)
+        for i in range(n_envs):
+            if self.dynamics is not None and self.dynamics.records_simulator_state:
+                self._last_records[i] = self.dynamics.record_state(self._envs[i])
+            if fresh:
+                self._add_start(i, _Start(obs[i].copy(), 0, self._last_records[i], None, None, True))
+            else:  # continuing mid-episode (reset_num_timesteps=False): the step index is not known, nor is the step
+                self._time_steps[i] = -(10**9)  # before, so this observation is no start; later ones are
+
+    def _new_episode(self) -> int:
+        self._episodes.append((self._next_episode_id, []))
+        self._next_episode_id += 1
+        return self._next_episode_id - 1
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # Recording the real episodes (B_old)
+    def _add_start(self, env_idx: int, start: _Start) -> None:
+        episode_id = self._episode_ids[env_idx]
+        for eid, starts in reversed(self._episodes):
+            if eid == episode_id:
+                starts.append(start)
+                return
+
+    def _record(self) -> None:
+        dones = np.asarray(self.locals["dones"])
+        actions = np.asarray(self.locals["actions"])
+        vec_normalize = self.model._vec_normalize_env
+        new_obs = np.asarray(vec_normalize.get_original_obs() if vec_normalize is not None else self.locals["new_obs"])
+        for i, done in enumerate(dones):
+            record = previous = None
+            if self.dynamics is not None and self.dynamics.records_simulator_state:
+                record, previous = self.dynamics.record_state(self._envs[i]), self._last_records[i]
+                self._last_records[i] = record
+            if done:  # new_obs is the first observation of the next episode (DummyVecEnv resets at once)
+                self.n_real_episodes += 1
+                self._episode_ids[i] = self._new_episode()
+                self._time_steps[i] = 0
+                self._add_start(i, _Start(np.array(new_obs[i]), 0, record, None, None, True))
+            else:
+                self._time_steps[i] += 1
+                if self._time_steps[i] >= 0 and (previous is not None or record is None):
+                    start = _Start(np.array(new_obs[i]), int(self._time_steps[i]), record, previous, actions[i], False)
+                    self._add_start(i, start)
+        # keep the last N finished episodes and those in progress
+        keep = self.recent_episodes + len(dones)
+        while len(self._episodes) > keep:
+            self._episodes.popleft()
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # Rollouts
+    @property
+    def active(self) -> bool:
+        """Whether rollouts are still made (``stop_after_episodes``)."""
+        return self.stop_after_episodes is None or self.n_real_episodes < self.stop_after_episodes
+
+    def _on_step(self) -> bool:
+        self._record()
+        n_envs = len(self.locals["dones"])
+        self._steps_since_rollout += n_envs
+        self._steps_since_fit += n_envs
+        model = self.algo
+        if model.num_timesteps < model.learning_starts or not self.active:
+            return True
+        if callable(getattr(self.dynamics, "fit_replay_buffer", None)) and (
+            not self._fitted or self._steps_since_fit >= self.model_train_freq
+        ):
+            self.fit_dynamics()
+        if self._fitted and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
+            self._steps_since_rollout = 0
+            self.rollout_batch()
+        return True
+
+    def fit_dynamics(self) -> dict[str, Any]:
+        """Refit a learned model on the real buffer (``fit_replay_buffer``); logs ``imagination/model_*``."""
+        stats = self.dynamics.fit_replay_buffer(self.algo.replay_buffer, **self.model_train_kwargs)  # type: ignore[union-attr]
+        self._fitted = True
+        self._steps_since_fit = 0
+        self.n_model_fits += 1
+        self.logger.record("imagination/model_fits", self.n_model_fits)
+        for key, value in (stats or {}).items():
+            if np.isscalar(value):
+                self.logger.record(f"imagination/model_{key}", value)
+        return stats
+
+    def sample_starts(self, n: int) -> ImaginationStarts | None:
+        """``n`` start points drawn uniformly from the recorded recent episodes (None if none is recorded yet)."""
+        pool = [start for _, starts in self._episodes for start in starts]
+        if not pool:
+            return None
+        picked = [pool[i] for i in self.rng.integers(0, len(pool), size=n)]
+        with_records = picked[0].record is not None
+
+        def stack(values: list[Any], like: np.ndarray | None) -> np.ndarray | None:
+            if like is None:
+                return None
+            return np.stack([np.zeros_like(like) if v is None else v for v in values])
+
+        first_previous = next((s.previous_record for s in picked if s.previous_record is not None), None)
+        first_action = next((s.previous_action for s in picked if s.previous_action is not None), None)
+        return ImaginationStarts(
+            observations=np.stack([s.observation for s in picked]),
+            time_steps=np.array([s.time_step for s in picked]),
+            records=np.stack([s.record for s in picked]) if with_records else None,  # type: ignore[misc]
+            previous_records=stack([s.previous_record for s in picked], first_previous) if with_records else None,
+            previous_actions=stack([s.previous_action for s in picked], first_action),
+            is_reset=np.array([s.is_reset for s in picked]),
+        )
+
+    def _rollout_noise(self, m: int) -> VectorizedActionNoise | None:
+        """One fresh copy of the algorithm's exploration noise per rollout, each with its own stream."""
+        noise: ActionNoise | None = getattr(self.model, "action_noise", None)
+        if noise is None:
+            return None
+        # the first env's noise (its warm-up count, e.g. PrecisionOUNoise's precision_start, is the algorithm's)
+        base = noise.noises[0] if isinstance(noise, VectorizedActionNoise) else noise
+        copies = VectorizedActionNoise(copy.deepcopy(base), m)
+        for j, item in enumerate(copies.noises):
+            item.reset()
+            if callable(getattr(item, "seed", None)):  # own generator (PrecisionOUNoise); SB3's use numpy's global one
+                item.seed(derive_seed(self.base_seed, _SEED_NOISE, self.n_rollouts_done, j))  # type: ignore[attr-defined]
+        return copies
+
+    def _policy(self, m: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """The behaviour policy of ``m`` rollouts: raw obs -> env actions (the current policy + its noise)."""
+        model = self.model
+        noise = self._rollout_noise(m)
+        vec_normalize = model._vec_normalize_env
+
+        def act(obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            obs_in = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
+            actions, _ = model.predict(np.asarray(obs_in, dtype=np.float32), deterministic=False)
+            if noise is None:
+                return np.asarray(actions).reshape(len(obs), -1)
+            scaled = model.policy.scale_action(np.asarray(actions))
+            precision_noises = [n for n in noise.noises if callable(getattr(n, "set_precision", None))]
+            if precision_noises and hasattr(model, "naf_net"):  # NAF-P: each rollout's precision at its state
+                import torch as th
+
+                with th.no_grad():
+                    chol = model.naf_net.cholesky(model.policy.obs_to_tensor(obs_in)[0]).cpu().numpy()
+                for j, i in enumerate(idx.tolist()):
+                    noise.noises[i].set_precision(cholesky=chol[j])  # type: ignore[attr-defined]
+            sample = np.asarray(noise())[idx].reshape(scaled.shape)
+            return np.asarray(model.policy.unscale_action(np.clip(scaled + sample, -1.0, 1.0))).reshape(len(obs), -1)
+
+        return act
+
+    def rollout_batch(self) -> ImaginedRollouts | None:
+        """One batch of rollouts, written into the imagined store. :return: the rollouts (None: no start yet)"""
+        model = self.model
+        m, length = _value(self.n_rollouts, model.num_timesteps), _value(self.rollout_length, model.num_timesteps)
+        starts = self.sample_starts(m)
+        if starts is None:
+            return None
+        assert self.dynamics is not None
+        rollouts = self.dynamics.imagine(starts, self._policy(m), length)
+        self._write(rollouts)
+        return rollouts
+
+    def _write(self, rollouts: ImaginedRollouts) -> None:
+        buffer = self.algo.replay_buffer
+        assert isinstance(buffer, ImaginationReplayBuffer)
+        valid = rollouts.valid
+        # A rollout that did not terminate is cut off after its last valid step: a truncation (it bootstraps).
+        last = valid & ~np.concatenate([valid[:, 1:], np.zeros((len(valid), 1), dtype=bool)], axis=1)
+        truncated = last & ~rollouts.terminated
+        action_shape = self.model.action_space.shape
+        actions = rollouts.actions[valid].reshape(-1, *action_shape)  # type: ignore[misc]
+        scaled = np.clip(self.model.policy.scale_action(actions), -1.0, 1.0)
+        buffer.add_imagined(
+            rollouts.observations[valid],
+            rollouts.next_observations[valid],
+            scaled,
+            rollouts.rewards[valid],
+            rollouts.terminated[valid],
+            truncated[valid],
+        )
+        n = int(valid.sum())
+        self.n_transitions += n
+        self.n_rollouts_done += len(valid)
+        self.n_terminations += int(rollouts.terminated[valid].sum())
+        self.last_reward_mean = float(rollouts.rewards[valid].mean()) if n else float("nan")
+        if self.verbose >= 1:
+            print(f"imagination: {len(valid)} rollouts, {n} transitions, mean reward {self.last_reward_mean:.3f}")
+
+    def _on_rollout_end(self) -> None:
+        buffer = self.algo.replay_buffer
+        assert isinstance(buffer, ImaginationReplayBuffer)
+        record = self.logger.record
+        record("imagination/transitions", self.n_transitions)
+        record("imagination/rollouts", self.n_rollouts_done)
+        record("imagination/terminations", self.n_terminations)
+        record("imagination/size", buffer.imagined_size())
+        record("imagination/real_sampled", buffer.n_real_sampled)
+        record("imagination/imagined_sampled", buffer.n_imagined_sampled)
+        record("imagination/active", int(self.active))
+        if self.n_transitions:
+            record("imagination/reward_mean", self.last_reward_mean)

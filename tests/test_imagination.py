@@ -1,0 +1,241 @@
+"""Imagination rollouts (Algorithm 2): imagined data apart from real data, the true model's transitions equal to the
+env's, honest sample counts, and the same run from the same seed."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from envs import SpaceEnv
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
+
+import sb3_naf  # noqa: F401  (registers the sb3_naf/ envs)
+from sb3_naf import NAF
+from sb3_naf.callbacks import ImaginationRolloutCallback, MPCEpisodeCallback
+from sb3_naf.common.buffers import ImaginationReplayBuffer, paper_schedule
+from sb3_naf.dynamics import ImaginationStarts, MujocoModel
+
+
+def small() -> dict:
+    """Small settings (a fresh dict each time: SB3's SAC writes into policy_kwargs)."""
+    return {"learning_starts": 20, "batch_size": 16, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16]}}
+
+
+def real_trajectory(env: gym.Env, model: MujocoModel, n_steps: int, seed: int):
+    """Random-action steps of a real env: observations, actions, rewards, terminations and the recorded states."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    observations, records, actions, rewards, terminated = [obs], [model.record_state(env)], [], [], []
+    for _ in range(n_steps):
+        action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        obs, reward, term, _, _ = env.step(action)
+        observations.append(obs), records.append(model.record_state(env)), actions.append(action)
+        rewards.append(reward), terminated.append(term)
+    return np.array(observations), np.array(records), np.array(actions), np.array(rewards), np.array(terminated)
+
+
+def replay_policy(actions: np.ndarray, starts: list[int]):
+    """A rollout policy that takes, at rollout step t, the real action of step start + t (its call count is t)."""
+    calls = [0]
+
+    def policy(obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        t = calls[0]
+        calls[0] += 1
+        return actions[np.array(starts)[idx] + t]
+
+    return policy
+
+
+@pytest.mark.parametrize("env_id", ["Reacher-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
+def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
+    """From recorded states (after a reset and after steps), replaying the real actions in imagination gives the
+    real observations, rewards and terminations to 1e-10 (Reacher-v5's reward reads body positions left by the
+    previous RK4 step, outside the state vector: the model replays that step first)."""
+    env = gym.make(env_id)
+    model = MujocoModel(env)
+    obs, records, actions, rewards, terminated = real_trajectory(env, model, 30, seed=3)
+    starts, length = [0, 5, 17], 8
+    prev = [max(s - 1, 0) for s in starts]
+    rollouts = model.imagine(
+        ImaginationStarts(
+            obs[starts], np.array(starts), records[starts], records[prev], actions[prev], np.array([s == 0 for s in starts])
+        ),
+        replay_policy(actions, starts),
+        length,
+    )
+    assert rollouts.valid.all()
+    for i, s in enumerate(starts):
+        np.testing.assert_allclose(rollouts.observations[i], obs[s : s + length], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(rollouts.next_observations[i], obs[s + 1 : s + 1 + length], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(rollouts.rewards[i], rewards[s : s + length], rtol=0, atol=1e-10)
+        np.testing.assert_array_equal(rollouts.terminated[i], terminated[s : s + length])
+
+
+def naf_with_imagination(env, seed: int = 0, schedule: dict | None = None, **callback_kwargs):
+    schedule = schedule or paper_schedule(1, 3)
+    n_actions = int(np.prod(gym.make("Reacher-v5").action_space.shape)) if env == "Reacher-v5" else None
+    noise = NormalActionNoise(np.zeros(n_actions), 0.1 * np.ones(n_actions)) if n_actions else None
+    model = NAF("MlpPolicy", env, seed=seed, action_noise=noise, **small(), **schedule)
+    callback = ImaginationRolloutCallback(**{"rollout_length": 3, "n_rollouts": 4, "rollout_freq": 5, **callback_kwargs})
+    return model, callback
+
+
+def test_imagination_keeps_real_and_imagined_data_apart_and_counts_honestly() -> None:
+    model, callback = naf_with_imagination("Reacher-v5")
+    model.learn(120, callback=callback)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, ImaginationReplayBuffer)
+    # the real part holds env steps only, num_timesteps counts them only
+    assert buffer.size() == model.num_timesteps == 120
+    # batches every 5 steps from step 20 on: 4 rollouts x 3 steps each (Reacher never terminates)
+    n_batches = len(range(20, 121, 5))
+    assert callback.n_rollouts_done == 4 * n_batches
+    assert buffer.imagined_size() == callback.n_transitions == 12 * n_batches
+    n = buffer.imagined_size()
+    # cut-offs are truncations, never terminations: every third row ends a rollout
+    assert buffer.imagined_terminated[:n].sum() == 0
+    np.testing.assert_array_equal(buffer.imagined_truncated[:n].reshape(-1, 4, 3)[..., -1], 1)
+    np.testing.assert_array_equal(buffer.imagined_truncated[:n].reshape(-1, 4, 3)[..., :-1], 0)
+    # actions stored scaled to [-1, 1], observations float32 copies of the env's
+    assert np.all(np.abs(buffer.imagined_actions[:n]) <= 1.0)
+    # the paper's schedule, I = 1, l = 3: per env step after learning_starts 1 real and 3 imagined minibatches (the
+    # first batch of rollouts comes at step 20, before the first update)
+    assert buffer.n_real_sampled == 16 * 100 and buffer.n_imagined_sampled == 3 * 16 * 100
+
+
+def test_imagined_starts_are_real_observations_of_recent_episodes() -> None:
+    model, callback = naf_with_imagination("Reacher-v5", recent_episodes=1)
+    model.learn(130, callback=callback)
+    real = model.replay_buffer.observations[: model.replay_buffer.size(), 0]
+    pool = np.array([start.observation for _, starts in callback._episodes for start in starts])
+    # only the last finished episode (steps 50..99 obs) and the current one (100..130) are kept
+    assert len(pool) == 50 + 31
+    starts = model.replay_buffer.imagined_observations  # the first row of every imagined rollout is a start
+    n = model.replay_buffer.imagined_size()
+    firsts = starts[:n].reshape(-1, 3, starts.shape[1])[:, 0]
+    distances = np.abs(firsts[:, None, :] - real[None, :, :].astype(np.float32)).max(axis=2).min(axis=1)
+    assert np.all(distances < 1e-6)
+
+
+def test_real_ratio_mixes_minibatches() -> None:
+    schedule = {"replay_buffer_class": ImaginationReplayBuffer, "replay_buffer_kwargs": {"real_ratio": 0.25}}
+    model, callback = naf_with_imagination("Reacher-v5", schedule=schedule)
+    model.learn(60, callback=callback)
+    buffer = model.replay_buffer
+    before = buffer.n_real_sampled, buffer.n_imagined_sampled
+    for _ in range(10):
+        batch = buffer.sample(16)
+        assert batch.observations.shape == (16, 10)
+    assert buffer.n_real_sampled - before[0] == 40 and buffer.n_imagined_sampled - before[1] == 120
+
+
+def test_terminations_end_rollouts_and_are_stored() -> None:
+    """InvertedPendulum-v5 terminates when the pole falls: imagined rollouts stop there, stored as terminations."""
+    model = NAF("MlpPolicy", "InvertedPendulum-v5", seed=0, **{**small(), "learning_starts": 5}, **paper_schedule(1, 20))
+    callback = ImaginationRolloutCallback(rollout_length=20, n_rollouts=8, rollout_freq=10)
+    model.learn(60, callback=callback)
+    buffer = model.replay_buffer
+    n = buffer.imagined_size()
+    assert callback.n_terminations > 0
+    assert buffer.imagined_terminated[:n].sum() == callback.n_terminations
+    # a terminated row is never also a truncation
+    assert np.all(buffer.imagined_terminated[:n] * buffer.imagined_truncated[:n] == 0)
+
+
+def buffers_of(seed: int) -> dict[str, np.ndarray]:
+    model, callback = naf_with_imagination("Reacher-v5", seed=seed)
+    model.learn(80, callback=callback)
+    buffer = model.replay_buffer
+    n, k = buffer.size(), buffer.imagined_size()
+    return {
+        "obs": buffer.observations[:n].copy(),
+        "actions": buffer.actions[:n].copy(),
+        "imagined_obs": buffer.imagined_observations[:k].copy(),
+        "imagined_actions": buffer.imagined_actions[:k].copy(),
+        "imagined_rewards": buffer.imagined_rewards[:k].copy(),
+    }
+
+
+def test_same_seed_same_buffers_with_imagination() -> None:
+    first, second, other = buffers_of(0), buffers_of(0), buffers_of(1)
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key])
+    assert not np.array_equal(first["imagined_actions"], other["imagined_actions"])
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_imagination_for_sb3_algorithms(algo: str) -> None:
+    cls = {"td3": TD3, "sac": SAC}[algo]
+    model = cls("MlpPolicy", "Reacher-v5", seed=0, **small(), **paper_schedule(1, 2))
+    callback = ImaginationRolloutCallback(rollout_length=2, n_rollouts=4, rollout_freq=10)
+    model.learn(60, callback=callback)
+    assert model.replay_buffer.imagined_size() > 0 and model.replay_buffer.n_imagined_sampled > 0
+    assert model.replay_buffer.size() == 60
+
+
+@pytest.mark.parametrize("mpc_fraction", [0.5, 1.0])
+def test_imagination_beside_mpc_episodes_and_a_progress_bar(mpc_fraction: float) -> None:
+    class Fixed:
+        def reset(self) -> None:
+            pass
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.full(2, 0.3, dtype=np.float32), None
+
+    model, callback = naf_with_imagination("Reacher-v5")
+    mpc = MPCEpisodeCallback(mpc_fraction, lambda env: Fixed())
+    model.learn(100, callback=CallbackList([mpc, callback]), progress_bar=True)
+    buffer = model.replay_buffer
+    assert buffer.imagined_size() > 0
+    assert buffer.size() == model.num_timesteps + (mpc.n_mpc_timesteps if mpc_fraction < 1 else 0)
+
+
+def test_stop_after_episodes_and_schedules() -> None:
+    model, callback = naf_with_imagination("Reacher-v5", stop_after_episodes=1, rollout_length=lambda t: 2 if t < 40 else 3)
+    model.learn(120, callback=callback)
+    # rollouts from step 20 until the first episode ends (at step 50: no batch there)
+    assert callback.n_real_episodes == 2 and not callback.active
+    lengths = model.replay_buffer.imagined_truncated[: model.replay_buffer.imagined_size()]
+    assert lengths.sum() == callback.n_rollouts_done
+    assert callback.n_transitions == sum(4 * (2 if t < 40 else 3) for t in range(20, 50, 5))
+
+
+def test_imagination_under_vecnormalize_stores_raw_observations() -> None:
+    env = VecNormalize(make_vec_env("Reacher-v5", n_envs=2, seed=0))
+    model = NAF("MlpPolicy", env, seed=0, **small(), **paper_schedule(1, 2))
+    callback = ImaginationRolloutCallback(rollout_length=2, n_rollouts=4, rollout_freq=10)
+    model.learn(60, callback=callback)
+    buffer = model.replay_buffer
+    n = buffer.imagined_size()
+    # raw Reacher observations: cos/sin entries in [-1, 1] (normalised ones would leave them)
+    assert n > 0 and np.all(np.abs(buffer.imagined_observations[:n, :4]) <= 1.0 + 1e-6)
+    assert not np.allclose(env.normalize_obs(buffer.imagined_observations[:n]), buffer.imagined_observations[:n])
+
+
+def test_imagination_setup_errors() -> None:
+    plain = NAF("MlpPolicy", "Reacher-v5", **small())
+    with pytest.raises(TypeError, match="ImaginationReplayBuffer"):
+        plain.learn(10, callback=ImaginationRolloutCallback())
+    subproc = SubprocVecEnv([lambda: gym.make("Reacher-v5")])
+    try:
+        model = NAF("MlpPolicy", subproc, **small(), **paper_schedule(1, 2))
+        with pytest.raises(TypeError, match="DummyVecEnv"):
+            model.learn(10, callback=ImaginationRolloutCallback("true"))
+    finally:
+        subproc.close()
+    non_mujoco = NAF("MlpPolicy", SpaceEnv(), **small(), **paper_schedule(1, 2))
+    with pytest.raises(TypeError, match="MujocoEnv"):
+        non_mujoco.learn(10, callback=ImaginationRolloutCallback("true"))
+    other = MujocoModel(gym.make("InvertedPendulum-v5"), require_reward=False)
+    with pytest.raises(ValueError, match="action_dim"):
+        NAF("MlpPolicy", "Reacher-v5", **small(), **paper_schedule(1, 2)).learn(10, callback=ImaginationRolloutCallback(other))
+    with pytest.raises(ValueError, match="schedule"):
+        ImaginationReplayBuffer(10, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (1,)), imagined_per_real=2)
+    with pytest.raises(ValueError, match="Box observations"):
+        ImaginationReplayBuffer(10, gym.spaces.Dict({"a": gym.spaces.Box(-1, 1, (2,))}), gym.spaces.Box(-1, 1, (1,)))
+    with pytest.raises(ValueError, match="n_steps=1"):
+        NAF("MlpPolicy", "Reacher-v5", n_steps=3, **small(), **paper_schedule(1, 2)).learn(
+            10, callback=ImaginationRolloutCallback()
+        )
