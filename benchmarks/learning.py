@@ -54,8 +54,11 @@ def load_config(algo: str, env_id: str) -> dict[str, Any]:
     return dict(configs[env_id])
 
 
-def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
-    """The model with its zoo hyperparameters; returns it and the config's ``n_timesteps``."""
+def build_model(algo: str, env_id: str, seed: int, **overrides: Any) -> tuple[Any, int | None]:
+    """
+    The model with its zoo hyperparameters (``overrides`` replace or add constructor arguments, e.g. an imagination
+    buffer); returns it and the config's ``n_timesteps``.
+    """
     import gymnasium as gym
     from stable_baselines3 import DDPG, SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
@@ -82,6 +85,7 @@ def build_model(algo: str, env_id: str, seed: int) -> tuple[Any, int | None]:
     elif noise_type is not None:
         raise ValueError(f"unknown noise_type {noise_type}")
     # A variant "<algo>_<name>" (e.g. naf_shared) is the algorithm <algo> with other hyperparameters.
+    config.update(overrides)
     return classes[algo.split("_")[0]](policy, env, seed=seed, verbose=0, **config), n_timesteps
 
 

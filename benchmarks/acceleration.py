@@ -1,0 +1,412 @@
+"""
+Model-based acceleration, the paper's Table 2 side by side: NAF with imagination rollouts (ImR, Algorithm 2) and MPC
+episodes, at equal budgets of real env samples (every real step counted, MPC's included).
+
+Variants (``--variants``):
+
+- ``naf``: plain NAF (``zoo_configs/naf.yml``: I = 1 update per env step, Gaussian noise 0.1)
+- ``naf_mpc0.5``: NAF + MPC-0.5 (one MPC episode per NAF episode; iLQG MPC on the true model)
+- ``naf_imr``: NAF + ImR on the true model (``ImaginationRolloutCallback("true")``, l = ``--rollout-length``,
+  Algorithm 2's schedule: each env step I = 1 update on a real and I * l on imagined minibatches)
+- ``naf_imr_mpc0.5``, ``naf_imr_mpc1``: ImR with MPC-0.5 / MPC-1 (the paper's "ImR,0.5" and "ImR,1" rows)
+- ``naf_imr_ensemble``: ImR on a learned probabilistic NN ensemble (``EnsembleModel``), refitted every 1000 steps
+- ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
+
+Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env).
+Table 2's form: best evaluation return and the real episodes needed to come within 5% of that best value; also the
+episodes to plain NAF's threshold (within 5% of plain NAF's mean best) and their ratio to plain NAF's. Speed, in
+the same run: imagined transitions per second with the true model against raw ``mujoco.rollout`` of the same states
+and actions on one thread, and wall time per real step of each variant.
+
+One CSV per run under ``results/<tag>_runs/`` (resumable); ``--aggregate-only`` rebuilds the tables and the plot.
+
+    python benchmarks/acceleration.py --jobs 2
+    python benchmarks/acceleration.py --variants naf naf_imr --samples 10000 --seeds 0 --tag smoke --out /tmp/bench
+"""
+
+import argparse
+import csv
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from learning import build_model
+
+FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
+VARIANTS = ("naf", "naf_mpc0.5", "naf_imr", "naf_imr_mpc0.5", "naf_imr_mpc1", "naf_imr_ensemble", "td3_imr")
+LABELS = {
+    "naf": "NAF",
+    "naf_mpc0.5": "NAF + MPC-0.5",
+    "naf_imr": "NAF + ImR (true)",
+    "naf_imr_mpc0.5": "NAF + ImR (true) + MPC-0.5",
+    "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
+    "naf_imr_ensemble": "NAF + ImR (ensemble)",
+    "td3_imr": "TD3 + ImR (true)",
+}
+
+
+def parse(variant: str) -> tuple[str, str | None, float]:
+    """:return: (algo, imagination dynamics or None, MPC fraction)"""
+    algo = variant.split("_")[0]
+    dynamics = None
+    if "_imr" in variant:
+        dynamics = "ensemble" if variant.endswith("_ensemble") else "true"
+    fraction = float(variant.split("mpc")[1]) if "mpc" in variant else 0.0
+    return algo, dynamics, fraction
+
+
+def run_path(run_dir: str, env_id: str, variant: str, seed: int) -> str:
+    return os.path.join(run_dir, f"{env_id.replace('/', '_')}_{variant}_seed{seed}.csv")
+
+
+def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.Namespace, path: str) -> str:
+    """One run of ``variant``: evaluated every ``args.eval_every`` real samples until ``samples``; rows to ``path``."""
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_naf.callbacks import ImaginationRolloutCallback, MPCEpisodeCallback, default_mpc_factory
+    from sb3_naf.common.buffers import paper_schedule
+    from sb3_naf.dynamics import EnsembleModel
+
+    th.set_num_threads(1)
+    if os.path.exists(path):
+        return path  # resume: finished earlier
+    algo, dynamics, fraction = parse(variant)
+    overrides = paper_schedule(1, args.rollout_length) if dynamics else {}
+    model, _ = build_model(algo, env_id, seed, **overrides)
+    callbacks: list[Any] = []
+    mpc = None
+    if fraction > 0:
+        # benchmarks/mpc_mixing.py's controller: H = 20, one iLQG iteration per step, forward differences
+        factory = default_mpc_factory(
+            horizon=20, iterations=1, ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"
+        )
+        mpc = MPCEpisodeCallback(fraction, factory)
+        callbacks.append(mpc)
+    imagination = None
+    if dynamics is not None:
+        model_arg: Any = "true" if dynamics == "true" else EnsembleModel.from_env(gym.make(env_id))
+        imagination = ImaginationRolloutCallback(
+            model_arg, rollout_length=args.rollout_length, n_rollouts=args.rollout_length, rollout_freq=args.rollout_length
+        )
+        callbacks.append(imagination)
+    eval_env = Monitor(gym.make(env_id))
+    eval_env.reset(seed=seed + 20_000)
+    rows: list[dict[str, Any]] = []
+    start = time.perf_counter()
+
+    class BudgetEval(BaseCallback):
+        """Evaluates the greedy policy every ``eval_every`` real samples (the algorithm's + MPC's), stops at the budget."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_eval = args.eval_every
+
+        def samples(self) -> int:
+            return mpc.total_timesteps if mpc is not None else self.model.num_timesteps
+
+        def _check(self) -> None:
+            while self.samples() >= self.next_eval:
+                mean, std = evaluate_policy(self.model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+                rows.append(
+                    {
+                        "samples": self.samples(),
+                        "agent_timesteps": self.model.num_timesteps - (mpc.n_mpc_timesteps if mpc and mpc.mpc_only else 0),
+                        "mpc_timesteps": mpc.n_mpc_timesteps if mpc else 0,
+                        "imagined": imagination.n_transitions if imagination else 0,
+                        "eval_mean": float(mean),
+                        "eval_std": float(std),
+                        "wall_s": time.perf_counter() - start,
+                    }
+                )
+                print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
+                self.next_eval += args.eval_every
+
+        def _on_step(self) -> bool:
+            self._check()
+            return self.samples() < samples
+
+        def _on_rollout_end(self) -> None:
+            self._check()  # after MPCEpisodeCallback injected its episodes (it runs first)
+
+    callbacks.append(BudgetEval())
+    model.learn(samples, callback=callbacks)
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+    return path
+
+
+def imagination_speed(env_id: str, n_starts: int, length: int, repeats: int) -> dict[str, Any]:
+    """
+    Imagined transitions per second with the true model (``MujocoModel.imagine``, the rollout policy a fixed table of
+    random actions) against raw ``mujoco.rollout`` of the same start states and the same actions, one thread.
+    """
+    import gymnasium as gym
+    import mujoco
+    from mujoco import rollout as mj_rollout
+
+    from sb3_naf.dynamics import ImaginationStarts, MujocoModel
+
+    env = gym.make(env_id)
+    model = MujocoModel(env, require_reward=False)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    observations, records, previous, actions = [], [], [], []
+    last = model.record_state(env)
+    for _ in range(n_starts):
+        action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            obs, _ = env.reset()
+            last = model.record_state(env)
+            continue
+        observations.append(obs), records.append(model.record_state(env)), previous.append(last), actions.append(action)
+        last = records[-1]
+    m = len(observations)
+    starts = ImaginationStarts(
+        np.array(observations),
+        np.ones(m, dtype=int),
+        np.array(records),
+        np.array(previous),
+        np.array(actions),
+        np.zeros(m, bool),
+    )
+    table = rng.uniform(env.action_space.low, env.action_space.high, size=(length, m, model.action_dim)).astype(np.float32)
+
+    def policy_for() -> Any:
+        calls = [0]
+
+        def policy(o: np.ndarray, idx: np.ndarray) -> np.ndarray:
+            calls[0] += 1
+            return table[calls[0] - 1, idx]
+
+        return policy
+
+    model.imagine(starts, policy_for(), length)  # warm-up (private env, MjDatas)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        rollouts = model.imagine(starts, policy_for(), length)
+    imagined_s = (time.perf_counter() - t0) / repeats
+    n_transitions = int(rollouts.valid.sum())
+    full = model._full_states(np.array(records))
+    controls = np.repeat(np.transpose(table, (1, 0, 2)).astype(np.float64), model.frame_skip, axis=1)
+    data = mujoco.MjData(model.model)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        mj_rollout.rollout(model.model, data, full, controls)
+    raw_s = (time.perf_counter() - t0) / repeats
+    path = "batched (state functions)" if hasattr(env.unwrapped, "observation_from_state") else "exact env.step replay"
+    return {
+        "env": env_id,
+        "path": path,
+        "starts": m,
+        "length": length,
+        "imagined_per_s": n_transitions / imagined_s,
+        "raw_rollout_per_s": m * length / raw_s,
+        "ratio": (n_transitions / imagined_s) / (m * length / raw_s),
+    }
+
+
+def load_runs(run_dir: str, env_id: str, variants: list[str], seeds: list[int]) -> dict[str, list[list[dict]]]:
+    runs: dict[str, list[list[dict]]] = {}
+    for variant in variants:
+        for seed in seeds:
+            path = run_path(run_dir, env_id, variant, seed)
+            if os.path.exists(path):
+                with open(path) as file:
+                    rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(file)]
+                if rows:
+                    runs.setdefault(variant, []).append(rows)
+    return runs
+
+
+def first_reaching(rows: list[dict], threshold: float) -> float:
+    """Real samples at the first evaluation with a return >= threshold (nan if none)."""
+    return next((row["samples"] for row in rows if row["eval_mean"] >= threshold), float("nan"))
+
+
+def within_5_percent(value: float) -> float:
+    """The return 5% short of ``value`` (returns may be negative)."""
+    return value - 0.05 * abs(value)
+
+
+def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = load_runs(run_dir, args.env, args.variants, args.seeds)
+    episode_length = args.episode_length
+    base = runs.get("naf")
+    naf_threshold = within_5_percent(float(np.mean([max(r["eval_mean"] for r in rows) for rows in base]))) if base else np.nan
+    naf_episodes = (
+        float(np.nanmedian([first_reaching(rows, naf_threshold) for rows in base])) / episode_length if base else np.nan
+    )
+    table, records = [], []
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    for variant in [v for v in args.variants if v in runs]:
+        seed_runs = runs[variant]
+        bests = np.array([max(row["eval_mean"] for row in rows) for rows in seed_runs])
+        to_own = np.array([first_reaching(rows, within_5_percent(best)) for rows, best in zip(seed_runs, bests, strict=True)])
+        to_naf = np.array([first_reaching(rows, naf_threshold) for rows in seed_runs])
+        per_step = [rows[-1]["wall_s"] / rows[-1]["samples"] for rows in seed_runs]
+        reached = to_naf[np.isfinite(to_naf)]
+        median_to_naf = float(np.median(reached)) / episode_length if len(reached) == len(to_naf) else float("nan")
+        record = {
+            "variant": variant,
+            "seeds": len(seed_runs),
+            "samples": int(seed_runs[0][-1]["samples"]),
+            "best_mean": float(bests.mean()),
+            "best_std": float(bests.std()),
+            "episodes_to_5pct_of_own_best": (to_own / episode_length).tolist(),
+            "episodes_to_naf_threshold": (to_naf / episode_length).tolist(),
+            "median_episodes_to_naf_threshold": median_to_naf,
+            "ratio_to_naf_episodes": median_to_naf / naf_episodes if base else None,
+            "wall_ms_per_real_step": 1000 * float(np.mean(per_step)),
+            "imagined_per_run": float(np.mean([rows[-1]["imagined"] for rows in seed_runs])),
+            "mpc_steps_per_run": float(np.mean([rows[-1]["mpc_timesteps"] for rows in seed_runs])),
+        }
+        records.append(record)
+        table.append(
+            [
+                LABELS.get(variant, variant),
+                len(seed_runs),
+                record["samples"],
+                f"{bests.mean():.2f} ± {bests.std():.2f}",
+                f"{np.nanmedian(to_own) / episode_length:.0f}",
+                f"{len(reached)}/{len(to_naf)}"
+                + (f", median {np.median(reached) / episode_length:.0f}" if len(reached) else ""),
+                f"{record['ratio_to_naf_episodes']:.2f}" if base and np.isfinite(median_to_naf) else "",
+                f"{record['wall_ms_per_real_step']:.1f}",
+                f"{record['imagined_per_run']:.0f}",
+            ]
+        )
+        n = min(len(rows) for rows in seed_runs)
+        x = np.array([row["samples"] for row in seed_runs[0][:n]]) / episode_length
+        curves = np.array([[row["eval_mean"] for row in rows[:n]] for rows in seed_runs])
+        ax.plot(x, curves.mean(axis=0), label=LABELS.get(variant, variant))
+        ax.fill_between(x, curves.mean(axis=0) - curves.std(axis=0), curves.mean(axis=0) + curves.std(axis=0), alpha=0.15)
+    if base:
+        ax.axhline(naf_threshold, color="grey", lw=0.8, ls="--", label="plain NAF: within 5% of its best")
+    ax.set_xlabel(f"real episodes ({episode_length} steps; the algorithm's + MPC's)")
+    ax.set_ylabel(f"evaluation return ({args.eval_episodes} episodes), mean ± std over seeds")
+    ax.set_title(f"{args.env}: model-based acceleration")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = os.path.join(args.out, args.tag)
+    fig.savefig(out + ".png", dpi=110)
+    header = [
+        "run",
+        "seeds",
+        "real samples",
+        "best return",
+        "episodes to 5% of own best (median)",
+        "reached plain NAF's threshold (episodes)",
+        "episodes / plain NAF's",
+        "wall ms per real step",
+        "imagined transitions",
+    ]
+    speed_header = ["env", "path", "starts x length", "imagined transitions/s", "raw mujoco.rollout transitions/s", "ratio"]
+    speed_rows = [
+        [
+            s["env"],
+            s["path"],
+            f"{s['starts']} x {s['length']}",
+            f"{s['imagined_per_s']:.0f}",
+            f"{s['raw_rollout_per_s']:.0f}",
+            f"{s['ratio']:.2f}",
+        ]
+        for s in speed
+    ]
+    meta = metadata()
+    meta["machine"]["workers"] = args.jobs
+    settings = {k: v for k, v in vars(args).items() if k != "aggregate_only"}
+    write_json(
+        out + ".json", {"meta": meta, "settings": settings, "results": records, "speed": speed, "naf_threshold": naf_threshold}
+    )
+    with open(out + ".csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(header)
+        writer.writerows(table)
+    with open(out + ".md", "w") as file:
+        file.write(f"# Model-based acceleration on {args.env} (the paper's Table 2 form)\n\n{meta_markdown(meta)}\n\n")
+        file.write(
+            f"Real samples per run: {args.samples} (plain NAF and NAF + MPC-0.5: {args.baseline_samples}); every real "
+            f"step is counted, MPC's included. ImR: l = {args.rollout_length}, {args.rollout_length} rollouts every "
+            f"{args.rollout_length} real steps from the last 5 real episodes, Algorithm 2's schedule (per env step 1 "
+            f"update on a real and {args.rollout_length} on imagined minibatches). The greedy policy is evaluated every "
+            f"{args.eval_every} real samples on {args.eval_episodes} episodes. 'episodes to 5% of own best': Table 2's "
+            f"second row; 'plain NAF's threshold': within 5% of plain NAF's mean best ({naf_threshold:.2f}); "
+            "'episodes / plain NAF's': the median episodes to that threshold over plain NAF's (all seeds must reach "
+            "it). Wall time: two runs shared the 2 cores.\n\n"
+        )
+        file.write(markdown_table(header, table) + "\n\n")
+        if speed_rows:
+            file.write("Imagination speed with the true model (one thread, same starts and actions):\n\n")
+            file.write(markdown_table(speed_header, speed_rows) + "\n")
+        if args.note:
+            file.write(f"\n{args.note}\n")
+    print(markdown_table(header, table))
+    if speed_rows:
+        print(markdown_table(speed_header, speed_rows))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="Reacher-v5")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--samples", type=int, default=30_000, help="real samples per run of the model-based variants")
+    parser.add_argument(
+        "--baseline-samples", type=int, default=None, help="real samples of naf / naf_mpc0.5 (default --samples)"
+    )
+    parser.add_argument("--rollout-length", type=int, default=10)
+    parser.add_argument("--eval-every", type=int, default=1000)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--episode-length", type=int, default=50, help="real steps per episode (Reacher-v5: 50)")
+    parser.add_argument("--speed-envs", nargs="*", default=["Reacher-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--tag", default="acceleration")
+    parser.add_argument("--out", default=RESULTS_DIR)
+    parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+    args.baseline_samples = args.baseline_samples or args.samples
+    import torch as th
+
+    import sb3_naf  # noqa: F401  (registers the sb3_naf/ envs)
+
+    th.set_num_threads(1)
+    run_dir = os.path.join(args.out, f"{args.tag}_runs")
+    os.makedirs(run_dir, exist_ok=True)
+    if not args.aggregate_only:
+        jobs = []
+        for variant in args.variants:
+            budget = args.baseline_samples if variant in ("naf", "naf_mpc0.5") else args.samples
+            for seed in args.seeds:
+                jobs.append((args.env, variant, seed, budget))
+        jobs.sort(key=lambda job: ("imr" not in job[1], "mpc" not in job[1]))  # the slowest first
+        paths = [run_path(run_dir, env_id, variant, seed) for env_id, variant, seed, _ in jobs]
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+            list(pool.map(run_one, *zip(*jobs, strict=True), [args] * len(jobs), paths))
+    speed = [imagination_speed(env_id, 100, args.rollout_length, 3) for env_id in args.speed_envs]
+    aggregate(args, run_dir, speed)
+
+
+if __name__ == "__main__":
+    main()
