@@ -158,7 +158,7 @@ def test_docs_state_the_mu_penalty_formula(path, formula):
 
 #: Parts of the paper this release does not have, as the docs name them: remove a part from here when it lands.
 MISSING_PARTS = re.compile(
-    r"imagination rollout|imagined|TVLG|learned time-varying|time-varying linear(?:-Gaussian)? (?:models|dynamics)"
+    r"TVLG|learned time-varying|time-varying linear(?:-Gaussian)? (?:models|dynamics)"
     r"|train\.py|enjoy\.py|rl_zoo3\.ALGOS",
     flags=re.IGNORECASE,
 )
@@ -172,8 +172,8 @@ def doc_sentences(path: pathlib.Path) -> list[str]:
 
 @pytest.mark.parametrize("path", ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "sb3_naf").rglob("*.py"))])
 def test_docs_do_not_advertise_missing_parts(path):
-    """A sentence that names imagination rollouts, learned (TVLG) models or zoo entry points says they are not in
-    this release, or speaks of the paper."""
+    """A sentence that names learned (TVLG) models or zoo entry points says they are not in this release, or speaks
+    of the paper."""
     claims = [
         sentence
         for sentence in doc_sentences(ROOT / path)

@@ -1,8 +1,8 @@
 """
 Base class of the paper's task domains (appendix Table 1) as Gymnasium MuJoCo environments.
 
-The contract every domain keeps, because the planner (iLQG / MPC) sets the simulator state and must get exactly
-the env's observations and rewards (so would imagination rollouts on the true model, not in this release):
+The contract every domain keeps, because the planner (iLQG / MPC) and imagination rollouts on the true model set
+the simulator state and must get exactly the env's observations and rewards:
 
 - **All task state is MuJoCo state.** Random targets and objects are bodies on joints (in ``qpos``), fixed targets
   are sites of the model; nothing that changes within an episode is a Python attribute. Joints rather than mocap
