@@ -2,6 +2,7 @@
 env's, honest sample counts, and the same run from the same seed."""
 
 import gymnasium as gym
+from gymnasium.wrappers import RescaleAction, TimeAwareObservation
 import numpy as np
 import pytest
 from envs import SpaceEnv
@@ -235,7 +236,21 @@ def test_imagination_setup_errors() -> None:
         ImaginationReplayBuffer(10, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (1,)), imagined_per_real=2)
     with pytest.raises(ValueError, match="Box observations"):
         ImaginationReplayBuffer(10, gym.spaces.Dict({"a": gym.spaces.Box(-1, 1, (2,))}), gym.spaces.Box(-1, 1, (1,)))
+    time_aware = NAF("MlpPolicy", TimeAwareObservation(gym.make("Reacher-v5")), **small(), **paper_schedule(1, 2))
+    with pytest.raises(ValueError, match="TimeAwareObservation"):
+        time_aware.learn(10, callback=ImaginationRolloutCallback("true"))
     with pytest.raises(ValueError, match="n_steps=1"):
         NAF("MlpPolicy", "Reacher-v5", n_steps=3, **small(), **paper_schedule(1, 2)).learn(
             10, callback=ImaginationRolloutCallback()
         )
+
+
+def test_true_imagination_reproduces_pure_wrappers() -> None:
+    """A RescaleAction(-2, 2) training env: imagined actions are stored scaled in its space, the simulator gets them
+    unscaled (the exact replay of the recorded step checks the recorded observation)."""
+    env = RescaleAction(gym.make("Reacher-v5"), -2.0, 2.0)
+    model = NAF("MlpPolicy", env, seed=0, **small(), **paper_schedule(1, 2))
+    callback = ImaginationRolloutCallback("true", rollout_length=2, n_rollouts=4, rollout_freq=10)
+    model.learn(60, callback=callback)
+    n = model.replay_buffer.imagined_size()
+    assert n > 0 and np.all(np.abs(model.replay_buffer.imagined_actions[:n]) <= 1.0)

@@ -177,6 +177,8 @@ class ImaginationRolloutCallback(BaseCallback):
             self.dynamics = MujocoModel(envs[0], require_reward=False)  # imagine() steps the env's own code
         assert self.dynamics is not None
         self._check_dynamics(self.dynamics, env)
+        if callable(getattr(self.dynamics, "prepare_imagination", None)):
+            self.dynamics.prepare_imagination()  # type: ignore[attr-defined]  # unreproducible wrappers: fail at set-up
         if self.dynamics.records_simulator_state:
             self._envs = in_process_envs(env, "ImaginationRolloutCallback, which records simulator states,")
         self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))

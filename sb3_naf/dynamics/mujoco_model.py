@@ -481,6 +481,10 @@ class MujocoModel(DynamicsModel):
         mujoco.mj_getState(self.model, data, record, RECORD_SPEC)
         return record
 
+    def prepare_imagination(self) -> None:
+        """Check now what :meth:`imagine` needs (reproducible wrappers, a spec for the private env): raises early."""
+        self._imagination_setup()
+
     def _imagination_setup(self) -> tuple[WrapperTransforms, Any, list[mujoco.MjData]]:
         """The wrapper transforms, a private copy of the unwrapped env (for envs without state functions), MjDatas."""
         if self._imagination is None:
