@@ -2,10 +2,10 @@
 env's, honest sample counts, and the same run from the same seed."""
 
 import gymnasium as gym
-from gymnasium.wrappers import RescaleAction, TimeAwareObservation
 import numpy as np
 import pytest
 from envs import SpaceEnv
+from gymnasium.wrappers import RescaleAction, TimeAwareObservation
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.env_util import make_vec_env
