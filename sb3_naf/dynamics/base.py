@@ -214,21 +214,12 @@ class DynamicsModel(ABC):
         :param length: l, the rollout length
         :return: the rollouts, arrays of shape (m, l, ...)
         """
-        obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
-        m = len(obs)
-        out = _empty_rollouts(m, length, obs.shape[1:], self.action_dim)
-        alive = np.ones(m, dtype=bool)
-        for t in range(length):
-            idx = np.flatnonzero(alive)
-            if len(idx) == 0:
-                break
-            actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
-            result = self.step(obs[idx], actions)
-            next_obs = np.asarray(result.next_states, dtype=np.float64)
-            _write_step(out, t, idx, obs[idx], actions, result.rewards, next_obs, result.terminated)
-            obs[idx] = next_obs
-            alive[idx] = ~np.asarray(result.terminated, dtype=bool)
-        return out
+
+        def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
+            result = self.step(states, actions)
+            return np.asarray(result.next_states, dtype=np.float64), result
+
+        return closed_loop_rollouts(starts.observations, starts.observations, policy, length, self.action_dim, step)
 
     def final_reward_expansion(self, state: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """
@@ -241,32 +232,56 @@ class DynamicsModel(ABC):
         return 0.0, np.zeros(n), np.zeros((n, n))
 
 
-def _empty_rollouts(m: int, length: int, obs_shape: tuple[int, ...], action_dim: int) -> ImaginedRollouts:
-    """Zero-filled rollout arrays with no valid step."""
-    return ImaginedRollouts(
-        np.zeros((m, length, *obs_shape)),
+#: (states (B, state_dim), rollout indices (B,), actions (B, action_dim)) -> (next observations, StepResult with next
+#: states, rewards and terminations): one batched step of the rollouts still running
+RolloutStep = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, StepResult]]
+
+
+def closed_loop_rollouts(
+    observations: np.ndarray,
+    states: np.ndarray,
+    policy: RolloutPolicy,
+    length: int,
+    action_dim: int,
+    step: RolloutStep,
+) -> ImaginedRollouts:
+    """
+    The loop every :meth:`DynamicsModel.imagine` shares: ``length`` steps of the policy and the model's ``step`` over
+    the rollouts still running, each stopped after its first termination.
+
+    :param observations: (m, *obs_shape) start observations (copied: the rollouts advance them)
+    :param states: (m, state_dim) the model's start states (copied), or the observations for observation models
+    :param policy: (obs, rollout indices) -> actions (env units)
+    :param length: l
+    :param action_dim: m's action size
+    :param step: one batched model step of the running rollouts
+    :return: the rollouts, arrays of shape (m, l, ...)
+    """
+    obs = np.array(observations, dtype=np.float64)
+    states = np.array(states, dtype=np.float64)
+    m = len(obs)
+    out = ImaginedRollouts(
+        np.zeros((m, length, *obs.shape[1:])),
         np.zeros((m, length, action_dim)),
         np.zeros((m, length)),
-        np.zeros((m, length, *obs_shape)),
+        np.zeros((m, length, *obs.shape[1:])),
         np.zeros((m, length), dtype=bool),
         np.zeros((m, length), dtype=bool),
     )
-
-
-def _write_step(
-    out: ImaginedRollouts,
-    t: int,
-    idx: np.ndarray,
-    obs: np.ndarray,
-    actions: np.ndarray,
-    rewards: np.ndarray,
-    next_obs: np.ndarray,
-    terminated: np.ndarray,
-) -> None:
-    """Step ``t`` of the rollouts ``idx`` (arrays over ``idx``)."""
-    out.observations[idx, t] = obs
-    out.actions[idx, t] = actions
-    out.rewards[idx, t] = rewards
-    out.next_observations[idx, t] = next_obs
-    out.terminated[idx, t] = terminated
-    out.valid[idx, t] = True
+    alive = np.ones(m, dtype=bool)
+    for t in range(length):
+        idx = np.flatnonzero(alive)
+        if len(idx) == 0:
+            break
+        actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
+        next_obs, result = step(states[idx], idx, actions)
+        terminated = np.asarray(result.terminated, dtype=bool)
+        out.observations[idx, t] = obs[idx]
+        out.actions[idx, t] = actions
+        out.rewards[idx, t] = result.rewards
+        out.next_observations[idx, t] = next_obs
+        out.terminated[idx, t] = terminated
+        out.valid[idx, t] = True
+        obs[idx], states[idx] = next_obs, result.next_states
+        alive[idx] = ~terminated
+    return out

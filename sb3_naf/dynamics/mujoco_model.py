@@ -22,8 +22,7 @@ from sb3_naf.dynamics.base import (
     RewardExpansion,
     RolloutPolicy,
     StepResult,
-    _empty_rollouts,
-    _write_step,
+    closed_loop_rollouts,
 )
 from sb3_naf.dynamics.rewards import StateRewardFn, TerminationFn, state_reward_functions
 
@@ -540,27 +539,19 @@ class MujocoModel(DynamicsModel):
     def _imagine_batched(
         self, starts: ImaginationStarts, policy: RolloutPolicy, length: int, transforms: WrapperTransforms
     ) -> ImaginedRollouts:
-        states = self._full_states(np.asarray(starts.records))
-        obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
-        m = len(states)
-        out = _empty_rollouts(m, length, obs.shape[1:], self.action_dim)
-        alive = np.ones(m, dtype=bool)
-        for t in range(length):
-            idx = np.flatnonzero(alive)
-            if len(idx) == 0:
-                break
-            actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
+
+        def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
             sim_actions = actions if transforms.identity else np.stack([transforms.action_to_simulator(a) for a in actions])
-            result = self.step(states[idx], sim_actions)
+            result = self.step(states, sim_actions)
             next_obs = self.env.observation_from_state(result.next_states)  # type: ignore[attr-defined]
-            rewards = result.rewards
-            if not transforms.identity:
-                next_obs = np.stack([transforms.observation_from_simulator(o) for o in next_obs])
-                rewards = np.array([transforms.reward_from_simulator(r) for r in rewards])
-            _write_step(out, t, idx, obs[idx], actions, rewards, next_obs, result.terminated)
-            states[idx], obs[idx] = result.next_states, next_obs
-            alive[idx] = ~np.asarray(result.terminated, dtype=bool)
-        return out
+            if transforms.identity:
+                return next_obs, result
+            next_obs = np.stack([transforms.observation_from_simulator(o) for o in next_obs])
+            rewards = np.array([transforms.reward_from_simulator(r) for r in result.rewards])
+            return next_obs, StepResult(result.next_states, rewards, result.terminated)
+
+        states = self._full_states(np.asarray(starts.records))
+        return closed_loop_rollouts(starts.observations, states, policy, length, self.action_dim, step)
 
     def _imagine_exact(
         self,
@@ -600,13 +591,9 @@ class MujocoModel(DynamicsModel):
                         "observation: the env has state outside MuJoCo's (randomness or Python attributes in step), so "
                         "imagination on the true model cannot reproduce it"
                     )
-            out = _empty_rollouts(m, length, obs.shape[1:], self.action_dim)
-            alive = np.ones(m, dtype=bool)
-            for t in range(length):
-                idx = np.flatnonzero(alive)
-                if len(idx) == 0:
-                    break
-                actions = np.asarray(policy(obs[idx], idx), dtype=np.float64).reshape(len(idx), -1)
+
+            def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
+                # each rollout's MjData carries its simulator state (states here are unused placeholders)
                 next_obs = np.empty((len(idx), *obs.shape[1:]))
                 rewards, terminated = np.empty(len(idx)), np.zeros(len(idx), dtype=bool)
                 for j, i in enumerate(idx.tolist()):
@@ -615,9 +602,9 @@ class MujocoModel(DynamicsModel):
                     o, r, term, _, _ = private.step(transforms.action_to_simulator(actions[j].astype(dtype)))
                     next_obs[j] = transforms.observation_from_simulator(o)
                     rewards[j], terminated[j] = transforms.reward_from_simulator(r), term
-                _write_step(out, t, idx, obs[idx], actions, rewards, next_obs, terminated)
-                obs[idx] = next_obs
-                alive[idx] = ~terminated
+                return next_obs, StepResult(states, rewards, terminated)
+
+            out = closed_loop_rollouts(obs, np.zeros((m, 1)), policy, length, self.action_dim, step)
         finally:
             private.data = own_data
         return out
