@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
 from learning import build_model
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
@@ -70,7 +70,6 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     """One run of ``variant``: evaluated every ``args.eval_every`` real samples until ``samples``; rows to ``path``."""
     import gymnasium as gym
     import torch as th
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
@@ -105,41 +104,25 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
 
-    class BudgetEval(BaseCallback):
-        """Evaluates the greedy policy every ``eval_every`` real samples (the algorithm's + MPC's), stops at the budget."""
+    def record(model: Any, n_samples: int) -> None:
+        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+        rows.append(
+            {
+                "samples": n_samples,
+                "agent_timesteps": model.num_timesteps - (mpc.n_mpc_timesteps if mpc and mpc.mpc_only else 0),
+                "mpc_timesteps": mpc.n_mpc_timesteps if mpc else 0,
+                "imagined": imagination.n_transitions if imagination else 0,
+                "eval_mean": float(mean),
+                "eval_std": float(std),
+                "wall_s": time.perf_counter() - start,
+            }
+        )
+        print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
 
-        def __init__(self) -> None:
-            super().__init__()
-            self.next_eval = args.eval_every
+    def real_samples(model: Any) -> int:
+        return mpc.total_timesteps if mpc is not None else model.num_timesteps
 
-        def samples(self) -> int:
-            return mpc.total_timesteps if mpc is not None else self.model.num_timesteps
-
-        def _check(self) -> None:
-            while self.samples() >= self.next_eval:
-                mean, std = evaluate_policy(self.model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
-                rows.append(
-                    {
-                        "samples": self.samples(),
-                        "agent_timesteps": self.model.num_timesteps - (mpc.n_mpc_timesteps if mpc and mpc.mpc_only else 0),
-                        "mpc_timesteps": mpc.n_mpc_timesteps if mpc else 0,
-                        "imagined": imagination.n_transitions if imagination else 0,
-                        "eval_mean": float(mean),
-                        "eval_std": float(std),
-                        "wall_s": time.perf_counter() - start,
-                    }
-                )
-                print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
-                self.next_eval += args.eval_every
-
-        def _on_step(self) -> bool:
-            self._check()
-            return self.samples() < samples
-
-        def _on_rollout_end(self) -> None:
-            self._check()  # after MPCEpisodeCallback injected its episodes (it runs first)
-
-    callbacks.append(BudgetEval())
+    callbacks.append(budget_evaluation(real_samples, samples, args.eval_every, record))
     model.learn(samples, callback=callbacks)
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as file:

@@ -81,3 +81,31 @@ def meta_markdown(meta: dict[str, Any]) -> str:
         f"Machine: {machine['cpu']}, {machine['cores']} cores, torch threads {machine['torch_threads']}, "
         f"device {machine['device']}{', ' + machine['gpu'] if 'gpu' in machine else ''}"
     )
+
+
+def budget_evaluation(samples: Any, budget: int, eval_every: int, record: Any) -> Any:
+    """
+    An SB3 callback that calls ``record(model, n_samples)`` every ``eval_every`` real samples and stops the run at
+    ``budget`` real samples. ``samples(model)`` counts the real samples (the algorithm's and MPC's). Checked after
+    every step and at every rollout end, so put it after an ``MPCEpisodeCallback``, whose episodes are written then.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class BudgetEvaluation(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_eval = eval_every
+
+        def _check(self) -> None:
+            while samples(self.model) >= self.next_eval:
+                record(self.model, samples(self.model))
+                self.next_eval += eval_every
+
+        def _on_step(self) -> bool:
+            self._check()
+            return samples(self.model) < budget
+
+        def _on_rollout_end(self) -> None:
+            self._check()
+
+    return BudgetEvaluation()

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
 from learning import build_model
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "mpc_episodes", "eval_mean", "eval_std", "mpc_ep_rew_mean", "wall_s"]
@@ -55,7 +55,6 @@ def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argpars
     """
     import gymnasium as gym
     import torch as th
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
@@ -81,43 +80,28 @@ def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argpars
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
 
-    class BudgetEval(BaseCallback):
-        """Evaluates mu every ``eval_every`` real samples (NAF's + MPC's) and stops at the budget."""
+    def record(model: Any, n_samples: int) -> None:
+        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+        mpc_mean = float(np.mean(mpc.mpc_returns)) if mpc is not None and mpc.mpc_returns else float("nan")
+        rows.append(
+            {
+                "samples": n_samples,
+                "agent_timesteps": model.num_timesteps - (mpc.n_mpc_timesteps if mpc and mpc.mpc_only else 0),
+                "mpc_timesteps": mpc.n_mpc_timesteps if mpc else 0,
+                "mpc_episodes": mpc.n_mpc_episodes if mpc else 0,
+                "eval_mean": float(mean),
+                "eval_std": float(std),
+                "mpc_ep_rew_mean": mpc_mean,
+                "wall_s": time.perf_counter() - start,
+            }
+        )
+        print(f"{env_id} {label(fraction, noise)} seed {seed}: {rows[-1]}", flush=True)
 
-        def __init__(self) -> None:
-            super().__init__()
-            self.next_eval = args.eval_every
+    def real_samples(model: Any) -> int:
+        return mpc.total_timesteps if mpc is not None else model.num_timesteps
 
-        def samples(self) -> int:
-            return mpc.total_timesteps if mpc is not None else self.model.num_timesteps
-
-        def _check(self) -> None:
-            while self.samples() >= self.next_eval:
-                mean, std = evaluate_policy(self.model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
-                mpc_mean = float(np.mean(mpc.mpc_returns)) if mpc is not None and mpc.mpc_returns else float("nan")
-                rows.append(
-                    {
-                        "samples": self.samples(),
-                        "agent_timesteps": self.model.num_timesteps - (mpc.n_mpc_timesteps if mpc and mpc.mpc_only else 0),
-                        "mpc_timesteps": mpc.n_mpc_timesteps if mpc else 0,
-                        "mpc_episodes": mpc.n_mpc_episodes if mpc else 0,
-                        "eval_mean": float(mean),
-                        "eval_std": float(std),
-                        "mpc_ep_rew_mean": mpc_mean,
-                        "wall_s": time.perf_counter() - start,
-                    }
-                )
-                print(f"{env_id} {label(fraction, noise)} seed {seed}: {rows[-1]}", flush=True)
-                self.next_eval += args.eval_every
-
-        def _on_step(self) -> bool:
-            self._check()
-            return self.samples() < args.samples
-
-        def _on_rollout_end(self) -> None:
-            self._check()  # after MPCEpisodeCallback injected its episodes (it runs first in the list)
-
-    callbacks = [mpc, BudgetEval()] if mpc is not None else [BudgetEval()]
+    budget = budget_evaluation(real_samples, args.samples, args.eval_every, record)  # after MPC: it checks at rollout ends
+    callbacks = [mpc, budget] if mpc is not None else [budget]
     model.learn(args.samples, callback=callbacks)
     if mpc is not None and mpc.controller is not None:
         failures = sum(getattr(c, "n_failures", 0) for c in (mpc.controllers or [mpc.controller]))
