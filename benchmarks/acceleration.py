@@ -222,6 +222,12 @@ def first_reaching(rows: list[dict], threshold: float) -> float:
     return next((row["samples"] for row in rows if row["eval_mean"] >= threshold), float("nan"))
 
 
+def reach_cell(episodes: np.ndarray) -> str:
+    """'k/n, median e': how many seeds reached a threshold and their median episodes."""
+    reached = episodes[np.isfinite(episodes)]
+    return f"{len(reached)}/{len(episodes)}" + (f", median {np.median(reached):.0f}" if len(reached) else "")
+
+
 def within_5_percent(value: float) -> float:
     """The return 5% short of ``value`` (returns may be negative)."""
     return value - 0.05 * abs(value)
@@ -249,6 +255,9 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         to_naf = np.array([first_reaching(rows, naf_threshold) for rows in seed_runs])
         per_step = [rows[-1]["wall_s"] / rows[-1]["samples"] for rows in seed_runs]
         reached = to_naf[np.isfinite(to_naf)]
+        to_fixed = (
+            np.array([first_reaching(rows, args.threshold) for rows in seed_runs]) if args.threshold is not None else None
+        )
         median_to_naf = float(np.median(reached)) / episode_length if len(reached) == len(to_naf) else float("nan")
         record = {
             "variant": variant,
@@ -264,6 +273,8 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
             "imagined_per_run": float(np.mean([rows[-1]["imagined"] for rows in seed_runs])),
             "mpc_steps_per_run": float(np.mean([rows[-1]["mpc_timesteps"] for rows in seed_runs])),
         }
+        if to_fixed is not None:
+            record["episodes_to_threshold"] = (to_fixed / episode_length).tolist()
         records.append(record)
         table.append(
             [
@@ -275,6 +286,7 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
                 f"{len(reached)}/{len(to_naf)}"
                 + (f", median {np.median(reached) / episode_length:.0f}" if len(reached) else ""),
                 f"{record['ratio_to_naf_episodes']:.2f}" if base and np.isfinite(median_to_naf) else "",
+                *([reach_cell(to_fixed / episode_length)] if to_fixed is not None else []),
                 f"{record['wall_ms_per_real_step']:.1f}",
                 f"{record['imagined_per_run']:.0f}",
             ]
@@ -301,6 +313,7 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         "episodes to 5% of own best (median)",
         "reached plain NAF's threshold (episodes)",
         "episodes / plain NAF's",
+        *([f"reached {args.threshold:g} (episodes)"] if args.threshold is not None else []),
         "wall ms per real step",
         "imagined transitions",
     ]
@@ -359,6 +372,7 @@ def main() -> None:
         "--baseline-samples", type=int, default=None, help="real samples of naf / naf_mpc0.5 (default --samples)"
     )
     parser.add_argument("--rollout-length", type=int, default=10)
+    parser.add_argument("--threshold", type=float, default=None, help="a fixed return for an 'episodes to reach' column")
     parser.add_argument("--eval-every", type=int, default=1000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--episode-length", type=int, default=50, help="real steps per episode (Reacher-v5: 50)")
