@@ -50,6 +50,8 @@ benchmarks: $(STAMP)
 	$(PY) benchmarks/domains.py
 	$(PY) benchmarks/mpc.py
 	$(PY) benchmarks/mpc_mixing.py --samples 30000 --mpc-noise 0 0.02 --threshold -4.5
+	$(PY) benchmarks/learning.py --algos naf naf_nopenalty naf_lr1e2 naf_lr1e2_nopenalty --tag mu_penalty --reference naf
+	$(PY) benchmarks/acceleration.py --samples 10000 --baseline-samples 30000 --threshold -5
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache
