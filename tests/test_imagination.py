@@ -254,3 +254,17 @@ def test_true_imagination_reproduces_pure_wrappers() -> None:
     model.learn(60, callback=callback)
     n = model.replay_buffer.imagined_size()
     assert n > 0 and np.all(np.abs(model.replay_buffer.imagined_actions[:n]) <= 1.0)
+
+
+def test_imagination_goes_on_when_learning_continues_mid_episode() -> None:
+    """learn(..., reset_num_timesteps=False) with a new callback in the middle of an episode: rollouts start from the
+    first step on (the step before the first observation is unknown, so that one is no start), with the TimeLimit's
+    step index."""
+    model, callback = naf_with_imagination("Reacher-v5")
+    model.learn(60, callback=callback)
+    before = model.replay_buffer.imagined_size()
+    again = ImaginationRolloutCallback(rollout_length=3, n_rollouts=4, rollout_freq=5)
+    model.learn(30, callback=again, reset_num_timesteps=False)  # steps 61..90, all inside the second episode
+    assert again.n_rollouts_done > 0 and model.replay_buffer.imagined_size() > before
+    time_steps = [start.time_step for _, starts in again._episodes for start in starts]
+    assert min(time_steps) == 11 and max(time_steps) == 40  # the episode began at step 50: steps 11 .. 40 of it

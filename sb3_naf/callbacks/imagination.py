@@ -216,8 +216,16 @@ class ImaginationRolloutCallback(BaseCallback):
                 self._last_records[i] = self.dynamics.record_state(self._envs[i])
             if fresh:
                 self._add_start(i, _Start(obs[i].copy(), 0, self._last_records[i], None, None, True))
-            else:  # continuing mid-episode (reset_num_timesteps=False): the step index is not known, nor is the step
-                self._time_steps[i] = -(10**9)  # before, so this observation is no start; later ones are
+            else:  # continuing mid-episode (reset_num_timesteps=False): the step before is unknown, so this observation
+                self._time_steps[i] = self._elapsed_steps(env, i)  # is no start; the following ones are
+
+    @staticmethod
+    def _elapsed_steps(env: Any, index: int) -> int:
+        """The step index of env ``index``'s current episode (its TimeLimit's count; 0 without a TimeLimit)."""
+        try:
+            return int(env.env_method("get_wrapper_attr", "_elapsed_steps", indices=[index])[0])
+        except (AttributeError, TypeError, ValueError):
+            return 0
 
     def _new_episode(self) -> int:
         self._episodes.append((self._next_episode_id, []))
@@ -250,7 +258,7 @@ class ImaginationRolloutCallback(BaseCallback):
                 self._add_start(i, _Start(np.array(new_obs[i]), 0, record, None, None, True))
             else:
                 self._time_steps[i] += 1
-                if self._time_steps[i] >= 0 and (previous is not None or record is None):
+                if previous is not None or record is None:
                     start = _Start(np.array(new_obs[i]), int(self._time_steps[i]), record, previous, actions[i], False)
                     self._add_start(i, start)
         # keep the last N finished episodes and those in progress
