@@ -55,14 +55,6 @@ class ActionUnits:
                     "env given to the algorithm, or use a controller that acts in the wrapped env's units."
                 )
             inner = inner.env
-        assert isinstance(env.action_space, spaces.Box)
-        self.low = np.asarray(env.action_space.low, dtype=np.float64)
-        self.high = np.asarray(env.action_space.high, dtype=np.float64)
-
-    @property
-    def identity(self) -> bool:
-        """True when the env's action units are the simulator's."""
-        return not self._affine
 
     def __call__(self, action: np.ndarray) -> np.ndarray:
         """
