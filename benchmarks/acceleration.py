@@ -8,6 +8,8 @@ Variants (``--variants``):
 - ``naf_mpc0.5``: NAF + MPC-0.5 (one MPC episode per NAF episode; iLQG MPC on the true model)
 - ``naf_imr``: NAF + ImR on the true model (``ImaginationRolloutCallback("true")``, l = ``--rollout-length``,
   Algorithm 2's schedule: each env step I = 1 update on a real and I * l on imagined minibatches)
+- ``naf_imr_tau``: ``naf_imr`` with the target network's Polyak rate spread over each real step's 1 + l updates
+  (``paper_schedule(1, l, tau=0.005)``: tau = 0.005 / (1 + l)), so it moves per real step as plain NAF's does
 - ``naf_imr_mpc0.5``, ``naf_imr_mpc1``: ImR with MPC-0.5 / MPC-1 (the paper's "ImR,0.5" and "ImR,1" rows)
 - ``naf_imr_ensemble``: ImR on a learned probabilistic NN ensemble (``EnsembleModel``), refitted every 1000 steps
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
@@ -40,11 +42,12 @@ from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown
 from learning import build_model
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
-VARIANTS = ("naf", "naf_mpc0.5", "naf_imr", "naf_imr_mpc0.5", "naf_imr_mpc1", "naf_imr_ensemble", "td3_imr")
+VARIANTS = ("naf", "naf_mpc0.5", "naf_imr", "naf_imr_tau", "naf_imr_mpc0.5", "naf_imr_mpc1", "naf_imr_ensemble", "td3_imr")
 LABELS = {
     "naf": "NAF",
     "naf_mpc0.5": "NAF + MPC-0.5",
     "naf_imr": "NAF + ImR (true)",
+    "naf_imr_tau": "NAF + ImR (true), target rate per real step",
     "naf_imr_mpc0.5": "NAF + ImR (true) + MPC-0.5",
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
     "naf_imr_ensemble": "NAF + ImR (ensemble)",
@@ -81,7 +84,8 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if os.path.exists(path):
         return path  # resume: finished earlier
     algo, dynamics, fraction = parse(variant)
-    overrides = paper_schedule(1, args.rollout_length) if dynamics else {}
+    tau = 0.005 if variant.endswith("_tau") else None  # NAF's and TD3's default tau
+    overrides = paper_schedule(1, args.rollout_length, tau=tau) if dynamics else {}
     model, _ = build_model(algo, env_id, seed, **overrides)
     callbacks: list[Any] = []
     mpc = None
@@ -375,7 +379,9 @@ def main() -> None:
     parser.add_argument("--threshold", type=float, default=None, help="a fixed return for an 'episodes to reach' column")
     parser.add_argument("--eval-every", type=int, default=1000)
     parser.add_argument("--eval-episodes", type=int, default=10)
-    parser.add_argument("--episode-length", type=int, default=50, help="real steps per episode (Reacher-v5: 50)")
+    parser.add_argument(
+        "--episode-length", type=int, default=None, help="real steps per episode [the env spec's max_episode_steps]"
+    )
     parser.add_argument("--speed-envs", nargs="*", default=["Reacher-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--tag", default="acceleration")
@@ -384,9 +390,13 @@ def main() -> None:
     parser.add_argument("--note", default="")
     args = parser.parse_args()
     args.baseline_samples = args.baseline_samples or args.samples
+    import gymnasium as gym
     import torch as th
 
     import sb3_naf  # noqa: F401  (registers the sb3_naf/ envs)
+
+    if args.episode_length is None:
+        args.episode_length = gym.spec(args.env).max_episode_steps
 
     th.set_num_threads(1)
     run_dir = os.path.join(args.out, f"{args.tag}_runs")

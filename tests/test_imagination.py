@@ -268,3 +268,16 @@ def test_imagination_goes_on_when_learning_continues_mid_episode() -> None:
     assert again.n_rollouts_done > 0 and model.replay_buffer.imagined_size() > before
     time_steps = [start.time_step for _, starts in again._episodes for start in starts]
     assert min(time_steps) == 11 and max(time_steps) == 40  # the episode began at step 50: steps 11 .. 40 of it
+
+
+def test_paper_schedule_spreads_a_given_tau_over_each_real_steps_updates() -> None:
+    """With ``tau=``, the 1 + l Polyak updates of one real step move the target as far as one update at ``tau`` would."""
+    paper = paper_schedule(2, 10)
+    assert paper["gradient_steps"] == 22 and "tau" not in paper  # the paper's form: the algorithm's tau per update
+    spread = paper_schedule(1, 10, tau=0.005)
+    assert spread["tau"] == pytest.approx(0.005 / 11)
+    model = NAF("MlpPolicy", "Pendulum-v1", **small(), **spread)
+    assert model.tau == pytest.approx(0.005 / 11)
+    for bad in ({"tau": 0.0}, {"tau": 1.5}, {"updates_per_step": 0}):
+        with pytest.raises(ValueError):
+            paper_schedule(**bad)

@@ -20,3 +20,14 @@ Reacher-v5:
   noise_type: 'normal'
   noise_std: 0.1
   policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+# The paper's canada2d (sb3_naf/Canada2d-v0, 100 steps per episode). Gaussian noise 0.3: benchmarks/exploration.py's
+# best-evaluation returns at 20k steps were the same for Gaussian 0.3, OU and NAF-P (-22.8, -22.5, -22.7; 0.1 untried).
+# plain NAF had not learned the task at 20k steps (scripted controller: -12.8): the budget is the paper-scale 100k.
+sb3_naf/Canada2d-v0:
+  n_timesteps: 100000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.3
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"

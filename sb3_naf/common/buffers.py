@@ -196,17 +196,28 @@ class ImaginationReplayBuffer(ReplayBuffer):
         return ReplayBufferSamples(*(th.cat([a, b.to(a.dtype)]) for a, b in zip(real[:5], imagined[:5], strict=True)))
 
 
-def paper_schedule(updates_per_step: int = 1, rollout_length: int = 10, imagined_buffer_size: int = 100_000) -> dict[str, Any]:
+def paper_schedule(
+    updates_per_step: int = 1, rollout_length: int = 10, imagined_buffer_size: int = 100_000, tau: float | None = None
+) -> dict[str, Any]:
     """
     Algorithm 2's update schedule as algorithm arguments: each env step, I updates on real minibatches and I * l on
     imagined ones (``NAF("MlpPolicy", env, **paper_schedule(1, 10))``; also for TD3 / SAC / DDPG).
 
+    Algorithm 2 moves the target network after every update, so with imagination it moves 1 + l times as far per
+    real step as without. ``tau=`` (the per-update rate the algorithm would use without imagination, e.g. 0.005)
+    instead returns ``tau / (1 + l)``: the target network then moves per real step as it does without imagination
+    (benchmarks/acceleration.py's ``naf_imr_tau`` row measures both).
+
     :param updates_per_step: I
     :param rollout_length: l
     :param imagined_buffer_size: capacity of the imagined store
-    :return: ``gradient_steps``, ``replay_buffer_class`` and ``replay_buffer_kwargs``
+    :param tau: the Polyak rate to spread over the 1 + l updates of each real step; ``None``: the algorithm's own
+        ``tau`` after every update (the paper's form)
+    :return: ``gradient_steps``, ``replay_buffer_class`` and ``replay_buffer_kwargs`` (and ``tau`` when given)
     """
-    return {
+    if updates_per_step < 1 or rollout_length < 0:
+        raise ValueError(f"need updates_per_step >= 1 and rollout_length >= 0, got {updates_per_step}, {rollout_length}")
+    schedule: dict[str, Any] = {
         "gradient_steps": updates_per_step * (1 + rollout_length),
         "replay_buffer_class": ImaginationReplayBuffer,
         "replay_buffer_kwargs": {
@@ -215,3 +226,8 @@ def paper_schedule(updates_per_step: int = 1, rollout_length: int = 10, imagined
             "imagined_buffer_size": imagined_buffer_size,
         },
     }
+    if tau is not None:
+        if not 0.0 < tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {tau}")
+        schedule["tau"] = tau / (1 + rollout_length)
+    return schedule

@@ -10,6 +10,7 @@ cannot drift: change the file, run the test, paste the table its failure message
 NAF_N_TIMESTEPS: dict[str, int] = {
     "Pendulum-v1": 10_000,
     "Reacher-v5": 30_000,
+    "sb3_naf/Canada2d-v0": 100_000,
 }
 
 #: ``NAF.learn()``'s budget for an env without an entry in :data:`NAF_N_TIMESTEPS` [sb3_naf: 100k env steps]:
