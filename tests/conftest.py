@@ -5,6 +5,9 @@ import os
 # Headless rendering: EGL works on CPU machines, osmesa does not, and MuJoCo's default (GLFW) aborts the process
 # without a display instead of raising. Set before anything imports mujoco's renderer.
 os.environ.setdefault("MUJOCO_GL", "egl")
+# One BLAS thread, set before numpy loads OpenBLAS: on a busy 2-core machine threaded BLAS made the TVLG fits' small
+# matrix products about 13x slower (oversubscription).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import gymnasium as gym
 import numpy as np

@@ -67,7 +67,7 @@ class LinearQuadraticEnv(gym.Env):
     """
     Discrete-time linear-quadratic regulator: ``x' = A x + B u``, reward ``-(x^T Q x + u^T R u)``.
 
-    Initial states are uniform in ``[-init_scale, init_scale]^d``; episodes are truncated (never terminated)
+    Initial states are uniform in ``init_center + [-init_scale, init_scale]^d``; episodes are truncated (never terminated)
     after ``horizon`` steps, so the infinite-horizon discounted optimum applies (SB3 bootstraps on truncation).
     The observation is the state itself.
     """
@@ -82,6 +82,7 @@ class LinearQuadraticEnv(gym.Env):
         init_scale: float = 1.0,
         state_bound: float = 5.0,
         horizon: int = 20,
+        init_center: Any = None,
     ) -> None:
         super().__init__()
         self.a, self.b, self.q, self.r = (np.atleast_2d(np.asarray(m, dtype=np.float64)) for m in (a, b, q, r))
@@ -93,10 +94,11 @@ class LinearQuadraticEnv(gym.Env):
         self.action_space = spaces.Box(-action_bound, action_bound, (self.action_dim,), np.float32)
         self._x = np.zeros(self.state_dim)
         self._t = 0
+        self.init_center = np.zeros(self.state_dim) if init_center is None else np.asarray(init_center, np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self._x = self.np_random.uniform(-self.init_scale, self.init_scale, self.state_dim)
+        self._x = self.init_center + self.np_random.uniform(-self.init_scale, self.init_scale, self.state_dim)
         self._t = 0
         return self._x.astype(np.float32), {}
 
@@ -178,3 +180,22 @@ class EpisodeTagEnv(gym.Env):
 EPISODE_TAG_ID = "sb3_naf_tests/EpisodeTag-v0"
 if EPISODE_TAG_ID not in gym.envs.registry:
     gym.register(EPISODE_TAG_ID, entry_point=EpisodeTagEnv, max_episode_steps=12)
+
+#: A 2-D double integrator (LinearQuadraticEnv) from a nearly fixed start, 20 steps: the kind of task local linear
+#: models fit (tests/test_learned_models.py)
+LINEAR_QUADRATIC_ID = "sb3_naf_tests/LinearQuadratic-v0"
+if LINEAR_QUADRATIC_ID not in gym.envs.registry:
+    gym.register(
+        LINEAR_QUADRATIC_ID,
+        entry_point=LinearQuadraticEnv,
+        max_episode_steps=20,
+        kwargs={
+            "a": [[1.0, 0.1], [0.0, 1.0]],
+            "b": [[0.005], [0.1]],
+            "q": [[1.0, 0.0], [0.0, 0.1]],
+            "r": [[0.01]],
+            "init_scale": 0.05,
+            "init_center": [1.0, 0.0],
+            "horizon": 20,
+        },
+    )

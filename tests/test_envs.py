@@ -181,3 +181,14 @@ def test_scripted_beats_random(env_id: str) -> None:
     assert scripted.mean() - random.mean() > 3 * stderr, (scripted, random)
     assert scripted.mean() > random.mean()
     env.close()
+
+
+def test_the_fixed_target_reacher_starts_near_one_configuration_with_one_target() -> None:
+    env = gym.make("sb3_naf/Reacher3FixedTarget-v0")
+    starts = np.stack([env.reset(seed=seed)[0] for seed in range(20)])
+    np.testing.assert_allclose(starts[:, 9:11], np.tile([0.05, 0.2], (20, 1)))  # the target
+    angles = np.arctan2(starts[:, 3:6], starts[:, 0:3])
+    assert np.all(np.abs(angles) <= 0.1 + 1e-9) and np.std(angles) > 0.01  # 0 +- 0.1 rad
+    np.testing.assert_array_equal(starts[:, 6:9], 0.0)  # at rest
+    with pytest.raises(ValueError, match="reach"):
+        gym.make("sb3_naf/Reacher3-v0", target=(0.5, 0.0)).reset()

@@ -1,6 +1,14 @@
-"""SB3 callbacks that add model-based experience (MPC episodes, imagination rollouts) to an algorithm's replay data."""
+"""SB3 callbacks that add model-based experience (MPC and iLQG episodes, imagination rollouts) to an algorithm's replay
+data."""
 
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
+from sb3_naf.callbacks.learned_models import LearnedILQGCallback, TimeIndexedController
 from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback, default_mpc_factory
 
-__all__ = ["ImaginationRolloutCallback", "MPCEpisodeCallback", "default_mpc_factory"]
+__all__ = [
+    "ImaginationRolloutCallback",
+    "LearnedILQGCallback",
+    "MPCEpisodeCallback",
+    "TimeIndexedController",
+    "default_mpc_factory",
+]

@@ -194,9 +194,12 @@ class ImaginationRolloutCallback(BaseCallback):
             raise ValueError(
                 f"The dynamics model has action_dim={dynamics.action_dim}, the env's actions have shape {action_shape}"
             )
-        if not dynamics.records_simulator_state and dynamics.state_dim != int(np.prod(env.observation_space.shape)):
+        # a model on observations may keep more in its state than the observation (TVLGModel: [x, t]): its
+        # observation_dim is what it predicts
+        observation_dim = int(getattr(dynamics, "observation_dim", dynamics.state_dim))
+        if not dynamics.records_simulator_state and observation_dim != int(np.prod(env.observation_space.shape)):
             raise ValueError(
-                f"The dynamics model's states have {dynamics.state_dim} entries, the env's observations have shape "
+                f"The dynamics model's observations have {observation_dim} entries, the env's observations have shape "
                 f"{env.observation_space.shape}: a model learned on observations must predict the env's observations"
             )
 
@@ -285,7 +288,9 @@ class ImaginationRolloutCallback(BaseCallback):
             not self._fitted or self._steps_since_fit >= self.model_train_freq
         ):
             self.fit_dynamics()
-        if self._fitted and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
+        # a model fitted elsewhere (TVLGModel, refitted by LearnedILQGCallback) imagines once it has a fit
+        ready = self._fitted and bool(getattr(self.dynamics, "is_fitted", True))
+        if ready and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
             self._steps_since_rollout = 0
             self.rollout_batch()
         return True

@@ -144,6 +144,9 @@ class MPCEpisodeCallback(BaseCallback):
     :param verbose: 1 prints one line per MPC episode
     """
 
+    #: namespace of the logged values (subclasses that run other controllers log under their own)
+    log_prefix = "mpc"
+
     def __init__(
         self,
         mpc_fraction: float,
@@ -301,11 +304,12 @@ class MPCEpisodeCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         if self._boundary_pending:  # the episode ended at the rollout's last step, which is stored by now
             self._write_mpc_episodes()
-        self.logger.record("mpc/episodes", self.n_mpc_episodes)
-        self.logger.record("mpc/timesteps", self.n_mpc_timesteps)
-        self.logger.record("mpc/total_timesteps", self.total_timesteps)
+        prefix = self.log_prefix
+        self.logger.record(f"{prefix}/episodes", self.n_mpc_episodes)
+        self.logger.record(f"{prefix}/timesteps", self.n_mpc_timesteps)
+        self.logger.record(f"{prefix}/total_timesteps", self.total_timesteps)
         if self.mpc_returns:
-            self.logger.record("mpc/ep_rew_mean", float(np.mean(self.mpc_returns)))
+            self.logger.record(f"{prefix}/ep_rew_mean", float(np.mean(self.mpc_returns)))
 
     def _train_on_mpc_steps(self, n_steps: int, n_episodes: int) -> None:
         """
@@ -358,14 +362,22 @@ class MPCEpisodeCallback(BaseCallback):
                 np.array([done]),
                 [{"TimeLimit.truncated": bool(truncated and not terminated)}],
             )
+            self._controller_transition(obs, action, float(reward), next_obs, bool(terminated))
             obs = next_obs
             total += float(reward)
             self.n_mpc_timesteps += 1
         self.n_mpc_episodes += 1
         self.mpc_returns.append(total)
+        self._episode_finished(total)
         if self.verbose >= 1:
-            print(f"MPC episode {self.n_mpc_episodes}: return {total:.3f}")
+            print(f"{self.log_prefix} episode {self.n_mpc_episodes}: return {total:.3f}")
         return total
+
+    def _controller_transition(self, obs: Any, action: np.ndarray, reward: float, next_obs: Any, terminated: bool) -> None:
+        """Hook after each x < 1 controller step (raw observations, the action in the env's units); none by default."""
+
+    def _episode_finished(self, episode_return: float) -> None:
+        """Hook after each x < 1 episode of the controller was written; none by default."""
 
     def _on_training_end(self) -> None:
         if self.mpc_only:

@@ -515,10 +515,11 @@ class LinearGaussianController:
 
         pi_t(u | x) = N(u_hat_t + k_t + K_t (x - x_hat_t), cov_t),   cov_t = -c Q_uu,t^{-1} from iLQG.
 
-    A plain container of arrays, so that it does not depend on how ``k``, ``K`` and ``cov`` were computed (this
-    release computes them by iLQG on a :class:`~sb3_naf.dynamics.DynamicsModel`; learned time-varying
-    linear-Gaussian dynamics and the KL-constrained update are not in this release); ``cov`` can be any (T, m, m)
-    symmetric positive-definite array.
+    A plain container of arrays, so that it does not depend on how ``k``, ``K`` and ``cov`` were computed (by iLQG on
+    a :class:`~sb3_naf.dynamics.DynamicsModel` with :meth:`from_result`, by the KL-constrained step on learned
+    time-varying linear-Gaussian dynamics, :class:`~sb3_naf.control.KLConstrainedILQG`, or fitted to recorded
+    behaviour, :func:`~sb3_naf.control.fit_linear_gaussian_controller`); ``cov`` can be any (T, m, m) symmetric
+    positive-definite array.
 
     :param x_hat: (T, state_dim) nominal states (x_hat_T is not needed)
     :param u_hat: (T, m) nominal actions

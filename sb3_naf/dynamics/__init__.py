@@ -1,11 +1,13 @@
 """
 Dynamics models behind one interface (:class:`DynamicsModel`): the true MuJoCo simulator (:class:`MujocoModel`) and a
-learned probabilistic ensemble on observations (:class:`EnsembleModel`).
+learned probabilistic ensemble on observations (:class:`EnsembleModel`), and learned time-varying linear-Gaussian
+models on observations (:class:`TVLGModel`).
 """
 
 from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts, RewardExpansion, StepResult
 from sb3_naf.dynamics.ensemble import EnsembleModel
 from sb3_naf.dynamics.mujoco_model import MujocoModel
+from sb3_naf.dynamics.tvlg import TVLGModel
 
 __all__ = [
     "DynamicsModel",
@@ -15,4 +17,5 @@ __all__ = [
     "MujocoModel",
     "RewardExpansion",
     "StepResult",
+    "TVLGModel",
 ]

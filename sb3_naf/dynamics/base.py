@@ -1,6 +1,6 @@
 """
-The one dynamics-model interface every model-based part uses (iLQG, MPC, the MPC-x callback and imagination rollouts;
-learned time-varying linear models, not in this release, would use it too): batched steps, closed-loop imagined
+The one dynamics-model interface every model-based part uses (iLQG, MPC, the MPC-x callback, imagination rollouts,
+and the learned models: the NN ensemble and the time-varying linear-Gaussian models): batched steps, closed-loop imagined
 rollouts from recorded starts, a linearisation along a trajectory, and the quadratic expansion of the reward along
 it. States are in the model's own representation (for :class:`~sb3_naf.dynamics.MujocoModel` the MuJoCo state
 vector), actions in the env's units (the action-space bounds, not SB3's scaled [-1, 1]).

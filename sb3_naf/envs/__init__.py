@@ -21,6 +21,17 @@ ENV_SPECS: dict[str, tuple[str, int]] = {
     "sb3_naf/AntTarget-v0": ("sb3_naf.envs.ant_target:AntTargetEnv", 500),
 }
 
+#: env id -> (entry point, horizon, constructor arguments): variants of the domains above
+VARIANT_SPECS: dict[str, tuple[str, int, dict]] = {
+    # the fixed-target Reacher of the paper's local-linear-model experiments (Sec. 5.3): a fixed target, joints from
+    # 0 +- 0.1 rad at rest (a low-variance initial state)
+    "sb3_naf/Reacher3FixedTarget-v0": (
+        "sb3_naf.envs.reacher3:Reacher3Env",
+        100,
+        {"target": (0.05, 0.2), "start_noise": 0.1},
+    ),
+}
+
 #: the paper's domain name -> Gymnasium env id
 PAPER_DOMAINS: dict[str, str] = {
     "Cartpole": "sb3_naf/CartpoleSwingup-v0",
@@ -41,8 +52,11 @@ def register_envs() -> None:
     for env_id, (entry_point, horizon) in ENV_SPECS.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry_point, max_episode_steps=horizon)
+    for env_id, (entry_point, horizon, kwargs) in VARIANT_SPECS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=horizon, kwargs=kwargs)
 
 
 register_envs()
 
-__all__ = ["ENV_SPECS", "PAPER_DOMAINS", "STATE_SPEC", "NAFMujocoEnv", "register_envs"]
+__all__ = ["ENV_SPECS", "PAPER_DOMAINS", "STATE_SPEC", "VARIANT_SPECS", "NAFMujocoEnv", "register_envs"]

@@ -20,18 +20,48 @@ class Reacher3Env(NAFMujocoEnv):
     - Reward: -|fingertip - target| (``reward_dist``) - ctrl_cost_weight * |u|^2 (``reward_ctrl``), distances from
       the state after the step. ``info["is_success"]``: fingertip within ``success_distance`` of the target.
 
+    With ``target`` and ``start_noise`` it is the fixed-target Reacher of the paper's experiments with local linear
+    models (Sec. 5.3; ``sb3_naf/Reacher3FixedTarget-v0``): the target is always ``target`` and the joints start
+    uniform in ``start_qpos +- start_noise`` with zero velocities: a low-variance initial state.
+
     :param ctrl_cost_weight: weight of the squared-action penalty
     :param success_distance: distance (m) counted as reached
+    :param target: (2,) a fixed target xy (None: random, as above)
+    :param start_noise: joints start uniform in ``start_qpos +- start_noise`` rad, velocities zero (None: the random
+        start above)
+    :param start_qpos: (3,) the nominal start of the joints when ``start_noise`` is given
     """
 
     xml_file = "reacher3.xml"
     frame_skip = 2
     default_camera_config = {"distance": 1.0, "elevation": -90.0, "azimuth": 90.0, "lookat": np.array([0.0, 0.0, 0.0])}
 
-    def __init__(self, ctrl_cost_weight: float = 0.1, success_distance: float = 0.02, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        ctrl_cost_weight: float = 0.1,
+        success_distance: float = 0.02,
+        target: tuple[float, float] | None = None,
+        start_noise: float | None = None,
+        start_qpos: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        **kwargs: Any,
+    ) -> None:
         self.ctrl_cost_weight = ctrl_cost_weight
         self.success_distance = success_distance
-        super().__init__(ctrl_cost_weight=ctrl_cost_weight, success_distance=success_distance, **kwargs)
+        if target is not None and not 0.0 < float(np.linalg.norm(target)) <= 0.3:
+            raise ValueError(f"target must be within the arm's reach (0 < |target| <= 0.3), got {target}")
+        if start_noise is not None and start_noise < 0:
+            raise ValueError(f"start_noise must be >= 0, got {start_noise}")
+        self.target = None if target is None else np.asarray(target, dtype=np.float64)
+        self.start_noise = start_noise
+        self.start_qpos = np.asarray(start_qpos, dtype=np.float64)
+        super().__init__(
+            ctrl_cost_weight=ctrl_cost_weight,
+            success_distance=success_distance,
+            target=target,
+            start_noise=start_noise,
+            start_qpos=start_qpos,
+            **kwargs,
+        )
         self._tip = self.model.site("fingertip").id
         self.arm_dofs = np.arange(3)
 
@@ -58,13 +88,21 @@ class Reacher3Env(NAFMujocoEnv):
 
     def reset_model(self) -> np.ndarray:
         qpos = np.zeros(self.model.nq)
-        qpos[0] = self.np_random.uniform(-np.pi, np.pi)
-        qpos[1:3] = self.np_random.uniform(-2.5, 2.5, size=2)
-        radius = np.sqrt(self.np_random.uniform(0.05**2, 0.28**2))
-        angle = self.np_random.uniform(-np.pi, np.pi)
-        qpos[3:5] = radius * np.cos(angle), radius * np.sin(angle)
         qvel = np.zeros(self.model.nv)
-        qvel[:3] = 0.1 * self.np_random.standard_normal(3)
+        # the draws of the random start in their original order (same seed, same episodes as before the variants)
+        if self.start_noise is None:
+            qpos[0] = self.np_random.uniform(-np.pi, np.pi)
+            qpos[1:3] = self.np_random.uniform(-2.5, 2.5, size=2)
+        else:
+            qpos[:3] = self.start_qpos + self.np_random.uniform(-self.start_noise, self.start_noise, size=3)
+        if self.target is None:
+            radius = np.sqrt(self.np_random.uniform(0.05**2, 0.28**2))
+            angle = self.np_random.uniform(-np.pi, np.pi)
+            qpos[3:5] = radius * np.cos(angle), radius * np.sin(angle)
+        else:
+            qpos[3:5] = self.target
+        if self.start_noise is None:
+            qvel[:3] = 0.1 * self.np_random.standard_normal(3)
         self.set_state(qpos, qvel)
         return self._get_obs()
 

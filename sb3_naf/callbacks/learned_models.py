@@ -1,0 +1,438 @@
+"""
+Algorithm 2 without the true simulator (the paper's Sec. 5.3): time-varying linear-Gaussian (TVLG) dynamics fitted to
+the most recent real episodes, a KL-constrained iLQG step on them (Levine & Abbeel 2014), and a fraction x of the
+episodes run with the resulting linear-Gaussian controller (the paper's "iLQG-x"). Imagination rollouts from the
+same TVLG model come from :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` given the callback's model::
+
+    tvlg = TVLGModel.from_env(env)
+    callbacks = [LearnedILQGCallback(tvlg, ilqg_fraction=0.5), ImaginationRolloutCallback(tvlg, rollout_length=10)]
+"""
+
+import os
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
+from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback
+from sb3_naf.common.env_util import EnvFactory
+from sb3_naf.common.trajectories import TrajectoryStore
+from sb3_naf.control.controller_fit import fit_linear_gaussian_controller
+from sb3_naf.control.ilqg import LinearGaussianController
+from sb3_naf.control.kl_ilqg import KLConstrainedILQG, KLStepResult
+from sb3_naf.dynamics.tvlg import TVLGModel
+
+
+class TimeIndexedController:
+    """
+    A :class:`~sb3_naf.control.LinearGaussianController` as an SB3-style behaviour policy for whole episodes: it
+    counts the steps since its last ``reset()`` and acts with that time step's gains (the last one past the horizon).
+
+    :param controller: the linear-Gaussian controller (env action units), replaceable between episodes
+    :param action_low: (m,) bounds the actions are clipped to
+    :param action_high: (m,)
+    :param seed: seed of the action noise (None: the callback seeds it from its own seed)
+    """
+
+    def __init__(
+        self,
+        controller: LinearGaussianController | None,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        seed: int | None = None,
+    ) -> None:
+        self.controller = controller
+        self.action_low = np.asarray(action_low, np.float64)
+        self.action_high = np.asarray(action_high, np.float64)
+        self.rng = np.random.default_rng(seed)
+        #: whether the noise stream was chosen by the user
+        self.user_seeded = seed is not None
+        #: the step index of the episode in progress
+        self.t = 0
+
+    def seed(self, seed: int | None) -> None:
+        """Re-seed the action noise."""
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        """A new episode starts at t = 0."""
+        self.t = 0
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """
+        :param observation: (dx,) the raw observation
+        :param deterministic: the mean action (else one sample of Eq. (2)'s Gaussian)
+        :return: the action (m,) in env units, clipped to the bounds
+        """
+        if self.controller is None:
+            raise RuntimeError("TimeIndexedController has no controller yet")
+        t = min(self.t, self.controller.horizon - 1)
+        x = np.asarray(observation, np.float64).reshape(-1)
+        action = self.controller.mean(t, x) if deterministic else self.controller.sample(t, x, self.rng)
+        self.t += 1
+        return np.clip(action, self.action_low, self.action_high), None
+
+
+class LearnedILQGCallback(MPCEpisodeCallback):
+    """
+    Algorithm 2 with learned local models: a :class:`~sb3_naf.common.trajectories.TrajectoryStore` of the last
+    ``store_episodes`` real episodes (the algorithm's and the iLQG episodes, time-indexed), a
+    :class:`~sb3_naf.dynamics.TVLGModel` refitted on it every ``refit_every`` real episodes (paper: n = 5), one
+    KL-constrained iLQG step (:class:`~sb3_naf.control.KLConstrainedILQG`) per refit, and a fraction
+    ``ilqg_fraction`` of all episodes run with the resulting linear-Gaussian controller and its Gaussian noise
+    (iLQG-x). The iLQG episodes are run, stored and trained on exactly as :class:`MPCEpisodeCallback`'s x < 1
+    episodes (a private copy of the training env, written at the algorithm's episode boundary, SB3's storage: scaled
+    actions, raw observations, timeouts as truncations); their steps are real samples, counted in
+    ``ilqg/timesteps`` and ``ilqg/total_timesteps`` (not in ``num_timesteps``).
+
+    - Before the first refit there is no controller and no iLQG episode; the fraction counts the algorithm's
+      episodes from then on. The first KL step's previous controller p_bar is a linear-Gaussian fit to the recorded
+      behaviour (the algorithm's mu + noise): the trust region keeps the first iLQG controller near the data the
+      models were fitted on. Later steps start from the last iLQG controller.
+    - The KL bound epsilon adapts after each step from the predicted against the actual improvement of the episodes
+      the controller ran (``KLConstrainedILQG.adjust_epsilon``).
+    - Local models need episodes that look alike: the paper used them on tasks with a fixed or low-variance initial
+      state. A ``UserWarning`` is raised once when the initial observations vary widely (mean over dimensions of
+      std(x_0) / std(x) above ``start_spread_warning``).
+    - ``ilqg_fraction=0``: no iLQG episodes, only the refits (for imagination from the TVLG model). MPC-1's form
+      (x = 1) is refused: the models are fitted from the algorithm's own episodes first.
+    - Needs a time limit (``max_episode_steps``: the TVLG horizon T), ``n_envs=1``, Box spaces. Episodes that end
+      earlier (terminations) are stored with their length; an episode in progress when ``learn()`` is called again
+      is not stored (its time index is unknown).
+
+    Logged under ``ilqg/``: episodes, timesteps, total_timesteps, ep_rew_mean, fits, steps, failures, kl, eta,
+    epsilon, expected_reward; ``tvlg/``: reward_rmse, store_episodes.
+
+    :param dynamics: the TVLG model to refit (None: ``TVLGModel.from_env`` of the training env); pass the same
+        object to :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` for imagination rollouts from it
+    :param ilqg_fraction: x in [0, 1): the fraction of all episodes run with the iLQG controller
+    :param refit_every: n, real episodes between refits (and KL-iLQG steps)
+    :param store_episodes: N, episodes kept in the trajectory store and fitted on
+    :param epsilon: the initial KL bound (summed over the T steps of an episode)
+    :param kl_kwargs: more :class:`~sb3_naf.control.KLConstrainedILQG` arguments
+    :param seed: the callback's seed (private env, controller noise), default the algorithm's
+    :param train_on_mpc_steps: gradient steps for the iLQG episodes' steps, as for the algorithm's own
+    :param env_factory: see :class:`MPCEpisodeCallback`
+    :param start_spread_warning: threshold of the widely-varying-starts warning (None: never warn)
+    :param verbose: 1 prints one line per iLQG episode and per update
+    """
+
+    log_prefix = "ilqg"
+
+    def __init__(
+        self,
+        dynamics: TVLGModel | None = None,
+        ilqg_fraction: float = 0.5,
+        refit_every: int = 5,
+        store_episodes: int = 10,
+        epsilon: float = 1.0,
+        kl_kwargs: dict[str, Any] | None = None,
+        seed: int | None = None,
+        train_on_mpc_steps: bool = True,
+        env_factory: EnvFactory | None = None,
+        start_spread_warning: float | None = 0.5,
+        verbose: int = 0,
+    ) -> None:
+        if not 0.0 <= ilqg_fraction < 1.0:
+            raise ValueError(
+                f"ilqg_fraction must be in [0, 1), got {ilqg_fraction}: the models are fitted from the algorithm's own "
+                "episodes first, so every episode cannot be an iLQG episode"
+            )
+        if refit_every < 1 or store_episodes < 1:
+            raise ValueError(f"refit_every and store_episodes must be >= 1, got {refit_every}, {store_episodes}")
+        super().__init__(
+            ilqg_fraction,
+            controller_factory=self._make_controller,
+            seed=seed,
+            train_on_mpc_steps=train_on_mpc_steps,
+            env_factory=env_factory,
+            verbose=verbose,
+        )
+        self.dynamics = dynamics
+        self.refit_every = int(refit_every)
+        self.store_episodes = int(store_episodes)
+        self.kl = KLConstrainedILQG(epsilon=epsilon, **(kl_kwargs or {}))
+        self.start_spread_warning = start_spread_warning
+        self.store: TrajectoryStore | None = None
+        #: the current iLQG controller (None before the first KL step)
+        self.lg_controller: LinearGaussianController | None = None
+        self.last_step: KLStepResult | None = None
+        self.n_fits = 0
+        self.horizon = 0
+        self._episodes_since_fit = 0
+        self._agent_offset = 0
+        self._episode: dict[str, list[Any]] | None = None
+        self._ilqg_episode: dict[str, list[Any]] = {"obs": [], "actions": [], "rewards": []}
+        self._current_returns: list[float] = []
+        self._previous_actual: float | None = None
+        self._warned = False
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # set-up
+    def _make_controller(self, env: Any) -> TimeIndexedController:
+        low, high = env.action_space.low.reshape(-1), env.action_space.high.reshape(-1)
+        return TimeIndexedController(self.lg_controller, low, high)
+
+    def _init_callback(self) -> None:
+        if not isinstance(self.model, OffPolicyAlgorithm):
+            raise TypeError(f"LearnedILQGCallback needs an off-policy algorithm, got {type(self.model).__name__}")
+        super()._init_callback()  # the private env, its controller, the buffer checks (n_envs=1)
+        assert self.env is not None
+        spec = getattr(self.env, "spec", None)
+        horizon = getattr(spec, "max_episode_steps", None)
+        if horizon is None:
+            raise ValueError("LearnedILQGCallback needs episodes with a time limit (max_episode_steps): the TVLG horizon T")
+        self.horizon = int(horizon)
+        if self.dynamics is None:
+            self.dynamics = TVLGModel.from_env(self.env)
+        obs_space, action_space = self.env.observation_space, self.env.action_space
+        if not isinstance(obs_space, spaces.Box) or not isinstance(action_space, spaces.Box):
+            raise ValueError(f"LearnedILQGCallback needs Box observation and action spaces, got {obs_space}, {action_space}")
+        obs_dim, act_dim = int(np.prod(obs_space.shape)), int(np.prod(action_space.shape))
+        if (self.dynamics.observation_dim, self.dynamics.action_dim) != (obs_dim, act_dim):
+            raise ValueError(
+                f"The TVLG model has observation_dim={self.dynamics.observation_dim}, action_dim={self.dynamics.action_dim}; "
+                f"the env has {obs_dim} and {act_dim}"
+            )
+        if self.store is None or self.store.horizon != self.horizon:
+            self.store = TrajectoryStore(self.store_episodes, self.horizon, obs_dim, act_dim)
+        self.kl.action_low = action_space.low.reshape(-1).astype(np.float64)
+        self.kl.action_high = action_space.high.reshape(-1).astype(np.float64)
+        self.controller.controller = self.lg_controller
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        # a fresh run, or one continued at an episode start, records from its first observation; one continued
+        # mid-episode (reset_num_timesteps=False) from the next episode on (the steps before are not known here)
+        env = self.model.get_env()
+        fresh = self.model.num_timesteps == 0 or ImaginationRolloutCallback._elapsed_steps(env, 0) == 0
+        self._episode = self._new_record(self._original_last_obs()) if fresh else None
+
+    def _original_last_obs(self) -> np.ndarray:
+        model = self.model
+        last = model._last_original_obs if model._vec_normalize_env is not None else model._last_obs
+        return np.asarray(last)[0].reshape(-1).copy()
+
+    @staticmethod
+    def _new_record(obs: np.ndarray) -> dict[str, list[Any]]:
+        return {"obs": [np.asarray(obs, np.float64).reshape(-1)], "actions": [], "rewards": []}
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # recording the real episodes
+    def _on_step(self) -> bool:
+        self._record_agent_step()
+        return super()._on_step()
+
+    def _record_agent_step(self) -> None:
+        """Add the algorithm's step (raw observation, env-unit action, raw reward) to the episode in progress."""
+        dones = np.asarray(self.locals["dones"])
+        infos = self.locals["infos"]
+        vec_normalize = self.model._vec_normalize_env
+        new_obs = vec_normalize.get_original_obs() if vec_normalize is not None else self.locals["new_obs"]
+        reward = vec_normalize.get_original_reward() if vec_normalize is not None else self.locals["rewards"]
+        if self._episode is not None:
+            self._episode["actions"].append(np.asarray(self.locals["actions"], np.float64)[0].reshape(-1))
+            self._episode["rewards"].append(float(np.asarray(reward)[0]))
+        if dones[0]:
+            if self._episode is not None:
+                terminal = infos[0].get("terminal_observation")
+                if terminal is not None and vec_normalize is not None:
+                    terminal = vec_normalize.unnormalize_obs(terminal)
+                terminal = np.asarray(terminal if terminal is not None else np.asarray(new_obs)[0], np.float64)
+                self._episode["obs"].append(terminal.reshape(-1))
+                truncated = bool(infos[0].get("TimeLimit.truncated", False))
+                self._finish(self._episode, terminated=not truncated, ilqg=False, episode_return=None)
+            self._episode = self._new_record(np.asarray(new_obs)[0])
+        elif self._episode is not None:
+            self._episode["obs"].append(np.asarray(new_obs, np.float64)[0].reshape(-1))
+
+    def _controller_transition(self, obs: Any, action: np.ndarray, reward: float, next_obs: Any, terminated: bool) -> None:
+        record = self._ilqg_episode
+        if not record["obs"]:
+            record["obs"].append(np.asarray(obs, np.float64).reshape(-1))
+        record["actions"].append(np.asarray(action, np.float64).reshape(-1))
+        record["rewards"].append(reward)
+        record["obs"].append(np.asarray(next_obs, np.float64).reshape(-1))
+        record["terminated"] = [terminated]
+
+    def _episode_finished(self, episode_return: float) -> None:
+        record = self._ilqg_episode
+        self._ilqg_episode = {"obs": [], "actions": [], "rewards": []}
+        self._finish(record, terminated=bool(record.get("terminated", [False])[0]), ilqg=True, episode_return=episode_return)
+
+    def _finish(self, record: dict[str, list[Any]], terminated: bool, ilqg: bool, episode_return: float | None) -> None:
+        assert self.store is not None
+        if not record["actions"]:
+            return
+        self.store.add_episode(np.stack(record["obs"]), np.stack(record["actions"]), np.asarray(record["rewards"]), terminated)
+        if ilqg and episode_return is not None:
+            self._current_returns.append(episode_return)
+        self._episodes_since_fit += 1
+        if self._episodes_since_fit >= self.refit_every:
+            self.update()
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # refit + KL-iLQG step
+    def update(self) -> KLStepResult | None:
+        """Refit the TVLG model on the store; with ``ilqg_fraction > 0`` also take one KL-constrained iLQG step."""
+        assert self.store is not None and self.dynamics is not None
+        self._episodes_since_fit = 0
+        obs, actions, rewards, lengths = self.store.arrays()
+        self.dynamics.fit(obs, actions, rewards, lengths)
+        self.n_fits += 1
+        self.logger.record("ilqg/fits", self.n_fits)
+        self.logger.record("tvlg/store_episodes", len(self.store))
+        if self.dynamics.reward_fit_rmse is not None:
+            self.logger.record("tvlg/reward_rmse", float(self.dynamics.reward_fit_rmse))
+        self._check_start_spread(obs, lengths)
+        if self.mpc_fraction == 0.0:
+            return None
+        low, high = self.kl.action_low, self.kl.action_high
+        if self.lg_controller is None:
+            # p_bar of the first step: the behaviour that produced the data (the algorithm's mu + noise)
+            previous = fit_linear_gaussian_controller(obs, actions, lengths, action_low=low, action_high=high)
+            self._previous_actual = float(np.mean(np.nansum(rewards, axis=1)))
+        else:
+            previous = self.lg_controller
+            if self.last_step is not None and self._current_returns and self._previous_actual is not None:
+                actual = float(np.mean(self._current_returns))
+                self.kl.adjust_epsilon(
+                    self._previous_actual,
+                    self.last_step.expected_reward,
+                    actual,
+                    previous_predicted=self.last_step.previous_expected_reward,
+                )
+                self._previous_actual = actual
+                self._current_returns = []
+        model = self.dynamics
+        horizon = model.horizon
+        steps = np.arange(horizon)
+
+        def expansion(x: np.ndarray, u: np.ndarray) -> Any:
+            return model.reward_expansion(model.states_from_observations(x, steps), u)
+
+        result = self.kl.step(model.F, model.f, model.covariance, expansion, previous, model.x0_mean, model.x0_covariance)
+        self.last_step = result
+        if not result.failed:
+            controller = result.controller
+            controller.action_low, controller.action_high, controller.clip = low, high, True
+            self.lg_controller = controller
+            self.controller.controller = controller
+        record = self.logger.record
+        record("ilqg/steps", self.kl.n_steps)
+        record("ilqg/failures", self.kl.n_failures)
+        record("ilqg/kl", float(result.kl))
+        record("ilqg/eta", float(result.eta))
+        record("ilqg/epsilon", float(self.kl.epsilon))
+        record("ilqg/expected_reward", float(result.expected_reward))
+        if self.verbose >= 1:
+            print(
+                f"iLQG step {self.kl.n_steps}: KL {result.kl:.3f} (epsilon {result.epsilon:.3f}), eta {result.eta:.3g}, "
+                f"expected return {result.expected_reward:.3f} (previous {result.previous_expected_reward:.3f})"
+                + (f", failed: {result.message}" if result.failed else "")
+            )
+        return result
+
+    def _check_start_spread(self, obs: np.ndarray, lengths: np.ndarray) -> None:
+        if self._warned or self.start_spread_warning is None or len(obs) < 2:
+            return
+        valid = np.arange(obs.shape[1])[None, :] <= lengths[:, None]
+        spread = np.std(obs[:, 0], axis=0)
+        overall = np.std(obs[valid], axis=0)
+        ratio = float(np.mean(spread / np.maximum(overall, 1e-8)))
+        if ratio > self.start_spread_warning:
+            self._warned = True
+            warnings.warn(
+                f"LearnedILQGCallback: the initial observations vary widely (mean std(x_0) / std(x) = {ratio:.2f} > "
+                f"{self.start_spread_warning}): time-varying linear models fit tasks with a fixed or low-variance "
+                "initial state (the paper's Peg, Cartpole, Gripper, a fixed-target Reacher); expect poor iLQG episodes",
+                UserWarning,
+                stacklevel=2,
+            )
+
+    # ----------------------------------------------------------------------------------------------------------------
+    def _write_mpc_episodes(self) -> None:
+        """At an episode boundary: iLQG episodes until iLQG / all episodes >= x, counted from the first controller on."""
+        self._boundary_pending = False
+        if self.lg_controller is None:
+            self._agent_offset = self.n_agent_episodes  # no controller yet: these episodes owe no iLQG episode
+            return
+        n_steps, n_episodes = self.n_mpc_timesteps, self.n_mpc_episodes
+        while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes - self._agent_offset):
+            self.run_episode()
+        if self.train_on_mpc_steps:
+            self._train_on_mpc_steps(self.n_mpc_timesteps - n_steps, self.n_mpc_episodes - n_episodes)
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # save / load
+    def save(self, path: str) -> None:
+        """
+        The trajectory store, the current controller, the KL state and the TVLG fit: ``<path>.npz`` and
+        ``<path>_tvlg.npz`` (the algorithm is saved with its own ``save``; callbacks are not part of it in SB3).
+
+        :param path: file stem
+        """
+        assert self.store is not None
+        data: dict[str, Any] = {f"store_{k}": v for k, v in self.store.state_dict().items()}
+        data.update(
+            epsilon=self.kl.epsilon,
+            eta=self.kl.eta,
+            n_fits=self.n_fits,
+            n_mpc_episodes=self.n_mpc_episodes,
+            n_mpc_timesteps=self.n_mpc_timesteps,
+            n_agent_episodes=self.n_agent_episodes,
+            agent_offset=self._agent_offset,
+            episodes_since_fit=self._episodes_since_fit,
+            current_returns=np.asarray(self._current_returns, dtype=np.float64),
+            previous_actual=np.nan if self._previous_actual is None else self._previous_actual,
+        )
+        if self.lg_controller is not None:
+            c = self.lg_controller
+            data.update(ctrl_x_hat=c.x_hat, ctrl_u_hat=c.u_hat, ctrl_k=c.k, ctrl_K=c.K, ctrl_cov=c.cov)
+        np.savez(path + ".npz", **data)
+        if self.dynamics is not None and self.dynamics.is_fitted:
+            self.dynamics.save(path + "_tvlg.npz")
+
+    def load(self, path: str) -> "LearnedILQGCallback":
+        """
+        Restore what :meth:`save` wrote into this callback (before ``learn``); the TVLG model too if one was saved.
+
+        :param path: the stem given to :meth:`save`
+        :return: self
+        """
+        with np.load(path + ".npz") as file:
+            data = {key: file[key] for key in file.files}
+        self.store = TrajectoryStore.from_state_dict({k[6:]: v for k, v in data.items() if k.startswith("store_")})
+        self.kl.epsilon, self.kl.eta = float(data["epsilon"]), float(data["eta"])
+        self.n_fits = int(data["n_fits"])
+        self.n_mpc_episodes, self.n_mpc_timesteps = int(data["n_mpc_episodes"]), int(data["n_mpc_timesteps"])
+        self.n_agent_episodes, self._agent_offset = int(data["n_agent_episodes"]), int(data["agent_offset"])
+        self._episodes_since_fit = int(data["episodes_since_fit"])
+        self._current_returns = [float(x) for x in data["current_returns"]]
+        previous = float(data["previous_actual"])
+        self._previous_actual = None if np.isnan(previous) else previous
+        if "ctrl_k" in data:
+            self.lg_controller = LinearGaussianController(
+                data["ctrl_x_hat"], data["ctrl_u_hat"], data["ctrl_k"], data["ctrl_K"], data["ctrl_cov"]
+            )
+        if os.path.exists(path + "_tvlg.npz"):
+            if self.dynamics is None:
+                self.dynamics = TVLGModel.load(path + "_tvlg.npz")
+            else:
+                # into the model object itself: an ImaginationRolloutCallback given the same object keeps seeing it
+                own = {"reward_fn", "termination_fn", "custom_termination", "rng", "user_seeded"}
+                kwargs: dict[str, Any] = {"reward_fn": self.dynamics.reward_fn}
+                if self.dynamics.custom_termination:
+                    kwargs["termination_fn"] = self.dynamics.termination_fn
+                loaded = TVLGModel.load(path + "_tvlg.npz", **kwargs)
+                self.dynamics.__dict__.update({k: v for k, v in vars(loaded).items() if k not in own})
+        return self

@@ -1,0 +1,1043 @@
+"""
+Time-varying linear-Gaussian (TVLG) dynamics on observations, fitted on N time-aligned episodes (Sec. 5.3 of Gu et al.
+2016, "Continuous Deep Q-Learning with Model-based Acceleration"; Levine & Abbeel 2014, "Learning Neural Network
+Policies with Guided Policy Search under Unknown Dynamics"), behind the :class:`~sb3_naf.dynamics.DynamicsModel`
+interface:
+
+    x_{t+1} ~ N(F_t [x_t; u_t] + f_t, Sigma_t),  t = 0..T-1.
+
+At each t a joint Gaussian over y = [x_t; u_t; x_{t+1}] is fitted to the episodes valid at t and conditioned on
+[x_t; u_t]. With fewer episodes than dimensions (N < dx + du + 1) that fit is rank-deficient, so a Normal-inverse-
+Wishart prior fitted on all transitions pooled over t (one Gaussian, or a Gaussian mixture whose responsibilities
+follow the points at t) is added with about one pseudo-sample, plus a small ridge (Levine & Abbeel 2014).
+
+The model's state is the observation with its time index appended, [x, t] (``state_dim = obs_dim + 1``); deviations
+and Jacobians ignore the time entry (``tangent_dim = obs_dim``). Actions are in the env's units.
+"""
+
+import json
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+
+from sb3_naf.common.trajectories import TrajectoryStore
+from sb3_naf.dynamics.base import (
+    DynamicsModel,
+    ImaginationStarts,
+    ImaginedRollouts,
+    RewardExpansion,
+    RolloutPolicy,
+    StepResult,
+)
+from sb3_naf.dynamics.ensemble import TERMINATION_KWARGS, observation_termination_fn
+
+#: Version of the file written by :meth:`TVLGModel.save`.
+SAVE_FORMAT = 1
+
+#: (obs (B, obs_dim), actions (B, action_dim), next_obs (B, obs_dim)) -> rewards (B,)
+ObservationRewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+#: (obs (B, obs_dim), actions (B, action_dim), next_obs (B, obs_dim)) -> terminated (B,) bool
+ObservationTerminationFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+PRIORS = ("global", "gmm", None)
+
+
+def no_terminations(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+    """:return: (B,) False, the default termination rule of :class:`TVLGModel`"""
+    return np.zeros(len(next_observations), dtype=bool)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Gaussian algebra
+
+
+def make_positive_definite(covariance: np.ndarray, floor: float) -> np.ndarray:
+    """
+    Symmetrise and, where the smallest eigenvalue is below ``floor``, add the difference to the diagonal.
+
+    :param covariance: (..., d, d)
+    :param floor: the smallest eigenvalue kept, > 0
+    :return: (..., d, d) symmetric with eigenvalues >= floor (up to rounding)
+    """
+    sym = 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
+    smallest = np.linalg.eigvalsh(sym)[..., 0]
+    shift = np.maximum(floor - smallest, 0.0)
+    return sym + shift[..., None, None] * np.eye(sym.shape[-1])
+
+
+def condition_gaussian(
+    mean: np.ndarray, covariance: np.ndarray, n_inputs: int, ridge: float, floor: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Condition a joint Gaussian over y = [z; x'] on its first ``n_inputs`` coordinates z: x' | z ~ N(F z + f, Sigma),
+    F = Sigma_{x'z} (Sigma_zz + Lambda)^{-1}, f = mu_{x'} - F mu_z, Sigma = Sigma_{x'x'} - F (Sigma_zz + Lambda) F^T
+    (Levine & Abbeel 2014; the ridge keeps a rank-deficient Sigma_zz invertible).
+
+    The ridge is relative to each input's variance: Lambda = ridge diag(max(Sigma_zz,ii, 1e-6 mean_j Sigma_zz,jj)).
+    An absolute ridge (cbfinn/gps adds 1e-6 I) biases F wherever the inputs vary little: on a double integrator from
+    a nearly fixed start (state standard deviations of 0.003-0.03 under a converged controller), 1e-6 I gave errors of
+    0.03-0.15 in the fitted A against 8e-4 for least squares, and KL-iLQG then converged to the wrong gains
+    (tests/test_learned_models.py); the relative ridge is scale-free. Inputs that never vary (a fixed target in the
+    observation) get the 1e-6 mean-variance floor, which keeps the solve well posed and their columns of F at zero.
+
+    :param mean: (..., d)
+    :param covariance: (..., d, d)
+    :param n_inputs: p, the size of z
+    :param ridge: relative ridge on the diagonal of Sigma_zz (see above)
+    :param floor: smallest eigenvalue of the conditional covariance (see :func:`make_positive_definite`)
+    :return: F (..., d - p, p), f (..., d - p), Sigma (..., d - p, d - p)
+    """
+    p = n_inputs
+    cov_zz = covariance[..., :p, :p]
+    scale = np.diagonal(cov_zz, axis1=-2, axis2=-1)  # (..., p)
+    scale = np.maximum(scale, 1e-6 * np.mean(scale, axis=-1, keepdims=True) + 1e-300)
+    cov_zz = cov_zz + ridge * scale[..., :, None] * np.eye(p)
+    cov_zx = covariance[..., :p, p:]
+    try:
+        # F^T = Sigma_zz^{-1} Sigma_zx: a solve, not an inverse.
+        F = np.swapaxes(np.linalg.solve(cov_zz, cov_zx), -1, -2)
+    except np.linalg.LinAlgError as error:
+        raise ValueError(
+            f"The [x; u] covariance is singular with ridge={ridge}: pass a larger ridge or use a prior"
+        ) from error
+    f = mean[..., p:] - np.einsum("...ij,...j->...i", F, mean[..., :p])
+    sigma = covariance[..., p:, p:] - F @ cov_zz @ np.swapaxes(F, -1, -2)
+    return F, f, make_positive_definite(sigma, floor)
+
+
+def _moments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:param points: (M, d), M >= 1 :return: the mean (d,) and the biased (1/M) covariance (d, d)"""
+    mean = points.mean(axis=0)
+    centred = points - mean
+    return mean, centred.T @ centred / len(points)
+
+
+def _logsumexp(values: np.ndarray, axis: int) -> np.ndarray:
+    peak = np.max(values, axis=axis, keepdims=True)
+    return np.squeeze(peak, axis=axis) + np.log(np.sum(np.exp(values - peak), axis=axis))
+
+
+def _log_gaussian(points: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """
+    :param points: (M, d)
+    :param means: (K, d)
+    :param covariances: (K, d, d) positive definite
+    :return: (M, K) log N(point | mean_k, covariance_k)
+    """
+    chol = np.linalg.cholesky(covariances)  # (K, d, d)
+    inv_chol_t = np.swapaxes(np.linalg.inv(chol), 1, 2)  # L^{-T}: L is small and triangular
+    # One 2-D product per component (BLAS; K is a handful): rows (x - mu)^T L^{-T}, the whitened deviations.
+    mahalanobis = np.stack([np.sum(((points - mu) @ w) ** 2, axis=1) for mu, w in zip(means, inv_chol_t, strict=True)])
+    log_det = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)  # (K,)
+    d = points.shape[1]
+    return (-0.5 * (mahalanobis + d * np.log(2.0 * np.pi) + log_det[:, None])).T
+
+
+def _kmeans_labels(s: np.ndarray, k: int, rng: np.random.Generator, iterations: int = 10) -> np.ndarray:
+    """
+    k-means++ seeding (each next centre drawn with probability proportional to its squared distance to the chosen
+    ones) and a few Lloyd iterations.
+
+    :param s: (M, d) standardised points
+    :param k: the most clusters
+    :param rng: the generator of the seeding
+    :return: (M,) cluster labels in 0..k'-1
+    """
+    n = len(s)
+    norms = np.sum(s**2, axis=1)
+
+    def squared_distances(centres: np.ndarray) -> np.ndarray:  # (M, k) without an (M, k, d) temporary
+        return np.maximum(norms[:, None] - 2.0 * s @ centres.T + np.sum(centres**2, axis=1)[None], 0.0)
+
+    centres = s[[rng.integers(n)]]
+    for _ in range(1, k):
+        dist2 = np.min(squared_distances(centres), axis=1)
+        if dist2.sum() <= 0.0:
+            break
+        centres = np.concatenate([centres, s[[rng.choice(n, p=dist2 / dist2.sum())]]])
+    labels = np.zeros(n, dtype=np.int64)
+    for _ in range(iterations):
+        labels = np.argmin(squared_distances(centres), axis=1)
+        used = np.unique(labels)
+        centres = np.stack([s[labels == j].mean(axis=0) for j in used])
+    return np.unique(labels, return_inverse=True)[1].reshape(n)
+
+
+def fit_gaussian_mixture(
+    points: np.ndarray,
+    n_components: int,
+    rng: np.random.Generator,
+    n_init: int = 3,
+    max_iterations: int = 100,
+    tolerance: float = 1e-6,
+    regularisation: float = 1e-6,
+    min_points: float | None = None,
+    max_points: int = 5000,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    A Gaussian mixture by EM (deterministic given ``rng``), the prior of the TVLG fits with ``prior="gmm"`` (as the
+    GMM prior of Levine & Abbeel 2014). EM runs on standardised coordinates from ``n_init`` k-means initialisations
+    and keeps the one of highest likelihood; each component's covariance gets ``regularisation`` (in standardised
+    units) on its diagonal, and a component whose weight falls below ``min_points`` points is dropped (its covariance
+    would be rank-deficient and make a degenerate prior), its points going to the others at the next E step.
+
+    :param points: (M, d)
+    :param n_components: K, the most components (fewer when components empty out)
+    :param rng: the generator of the initialisations
+    :param n_init: k-means initialisations tried
+    :param max_iterations: EM iterations at most
+    :param tolerance: stop when the mean log-likelihood improves by less
+    :param regularisation: added to each component covariance's diagonal, in standardised units
+    :param min_points: the least weight (in points) a component keeps; default d + 1
+    :param max_points: EM runs on a random subset of this many points when there are more (the responsibilities
+        returned are those of all points), which bounds its cost
+    :return: weights (K',), means (K', d), covariances (K', d, d) in the points' units, responsibilities (M, K')
+    """
+    d = points.shape[1]
+    min_points = d + 1.0 if min_points is None else float(min_points)
+    centre = points.mean(axis=0)
+    scale = points.std(axis=0)
+    scale = np.where(scale > 1e-12 * np.maximum(1.0, np.abs(centre)), scale, 1.0)
+    s_all = (points - centre) / scale
+    s = s_all if len(s_all) <= max_points else s_all[np.sort(rng.choice(len(s_all), max_points, replace=False))]
+    best: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    for _ in range(n_init):
+        labels = _kmeans_labels(s, n_components, rng)
+        resp = np.eye(labels.max() + 1)[labels]
+        previous = -np.inf
+        for _ in range(max_iterations):
+            # M step over the components that keep enough weight (the largest one at least).
+            nk = resp.sum(axis=0)
+            keep = (nk >= min_points) | (nk == nk.max())
+            resp, nk = resp[:, keep], nk[keep]
+            weights = nk / nk.sum()
+            means = resp.T @ s / nk[:, None]
+            covs = np.stack([((s - mu) * r[:, None]).T @ (s - mu) for mu, r in zip(means, resp.T, strict=True)])
+            covs = covs / nk[:, None, None] + regularisation * np.eye(d)
+            # E step
+            log_joint = _log_gaussian(s, means, covs) + np.log(weights)
+            log_likelihood = _logsumexp(log_joint, axis=1)
+            resp = np.exp(log_joint - log_likelihood[:, None])
+            mean_ll = float(log_likelihood.mean())
+            if mean_ll - previous < tolerance:
+                break
+            previous = mean_ll
+        if best is None or mean_ll > best[0]:
+            best = (mean_ll, weights, means, covs, resp)
+    assert best is not None
+    _, weights, means, covs, resp = best
+    if len(s) < len(s_all):
+        log_joint = _log_gaussian(s_all, means, covs) + np.log(weights)
+        resp = np.exp(log_joint - _logsumexp(log_joint, axis=1)[:, None])
+    return weights, centre + means * scale, covs * np.outer(scale, scale), resp
+
+
+def _quadratic_features(s: np.ndarray) -> np.ndarray:
+    """:param s: (M, p) :return: (M, 1 + p + p (p + 1) / 2) = [1, s, s_i s_j for i <= j]"""
+    rows, cols = np.triu_indices(s.shape[1])
+    return np.concatenate([np.ones((len(s), 1)), s, s[:, rows] * s[:, cols]], axis=1)
+
+
+def fit_quadratic_reward(inputs: np.ndarray, rewards: np.ndarray, ridge: float) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """
+    Ridge least squares of r(z) ~ c + g^T z + 1/2 z^T H z on z = [x; u]. The solve runs on standardised inputs (unit
+    variance per coordinate, so ``ridge`` is relative to the features' scale; the intercept is not penalised), and the
+    result is expressed in the original units.
+
+    :param inputs: (M, p) z
+    :param rewards: (M,)
+    :param ridge: lambda of (Phi^T Phi / M + lambda I) w = Phi^T r / M
+    :return: c, g (p,), H (p, p) symmetric, the RMSE of the fit on the data
+    """
+    m, p = inputs.shape
+    centre = inputs.mean(axis=0)
+    scale = inputs.std(axis=0)
+    scale = np.where(scale > 1e-12 * np.maximum(1.0, np.abs(centre)), scale, 1.0)
+    s = (inputs - centre) / scale
+    phi = _quadratic_features(s)
+    penalty = np.full(phi.shape[1], ridge)
+    penalty[0] = 0.0
+    w = np.linalg.solve(phi.T @ phi / m + np.diag(penalty), phi.T @ rewards / m)
+    rmse = float(np.sqrt(np.mean((phi @ w - rewards) ** 2)))
+    # Standardised coefficients: c_s + g_s^T s + 1/2 s^T H_s s, H_s[i, j] = w_ij (i < j), H_s[i, i] = 2 w_ii.
+    rows, cols = np.triu_indices(p)
+    h_s = np.zeros((p, p))
+    h_s[rows, cols] = w[1 + p :]
+    h_s = h_s + h_s.T  # off-diagonal w_ij on both sides, the diagonal doubled
+    c_s, g_s = w[0], w[1 : 1 + p]
+    # s = D^{-1} (z - mu): H = D^{-1} H_s D^{-1}, g = D^{-1} g_s - H mu, c = c_s - (D^{-1} g_s)^T mu + 1/2 mu^T H mu.
+    h = h_s / np.outer(scale, scale)
+    g_unscaled = g_s / scale
+    g = g_unscaled - h @ centre
+    c = float(c_s - g_unscaled @ centre + 0.5 * centre @ h @ centre)
+    return c, g, h, rmse
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The model
+
+
+class TVLGModel(DynamicsModel):
+    """
+    Time-varying linear-Gaussian dynamics x_{t+1} ~ N(F_t [x_t; u_t] + f_t, Sigma_t) on flat observations, fitted by
+    :meth:`fit` (or :meth:`fit_store`) on N time-aligned episodes with a Normal-inverse-Wishart prior (Sec. 5.3 of
+    the paper; Levine & Abbeel 2014).
+
+    **Fit at each t.** The episodes valid at t give the empirical mean mu_hat and biased covariance S_hat of
+    y = [x_t; u_t; x_{t+1}]. With the NIW prior (mu0, Phi, m, n0) the covariance is the posterior's
+    Sigma = (N S_hat + Phi + N m / (N + m) (mu_hat - mu0)(mu_hat - mu0)^T) / (N + n0), the mean mu_hat; ``ridge`` is
+    added to the [x; u] block and the Gaussian is conditioned on [x; u] (:func:`condition_gaussian`).
+
+    - ``prior="global"``: (mu0, Sigma0) of one Gaussian over all valid transitions pooled over t and episodes,
+      Phi = n0 Sigma0, m = n0 = ``prior_strength`` (about one pseudo-sample, [Levine & Abbeel 2014]). A time-invariant
+      system is then fitted well from a handful of episodes.
+    - ``prior="gmm"``: a Gaussian mixture of up to ``gmm_components`` components (EM, :func:`fit_gaussian_mixture`,
+      deterministic given the seed; one component per 2 (2 dx + du) pooled points at most) over the pooled points; at
+      t, mu0 and Sigma0 are those of the mixture weighted by the mean responsibilities of the points at t (Sigma0 with
+      the spread of the component means), Phi = n0 Sigma0, m = n0 = ``prior_strength``.
+    - ``prior=None``: the empirical fit plus the ridge only; rank-deficient (F_t shrunk towards 0 along the directions
+      the data do not span) whenever fewer than dx + du + 1 episodes are valid at t.
+
+    A time step at which no episode is valid (all shorter) gets the pooled global linear fit (the conditional of the
+    pooled Gaussian, :attr:`global_F`, :attr:`global_f`, :attr:`global_covariance`). Each fit replaces the previous
+    one entirely; the model keeps only the fitted arrays (T x d^2), never the data.
+
+    **Rewards.** ``reward_fn(obs, actions, next_obs) -> (B,)`` when given; else, when :meth:`fit` gets rewards, a
+    global quadratic model r(x, u) ~ c + g^T z + 1/2 z^T H z, z = [x; u], by ridge least squares over all valid
+    transitions (:func:`fit_quadratic_reward`, RMSE in :attr:`reward_fit_rmse`); it ignores x_{t+1}. Without either,
+    the model is dynamics-only: :meth:`transition` and :meth:`linearize` work, the methods that need rewards raise.
+
+    **States** are [x, t] (``state_dim = obs_dim + 1``, see :meth:`states_from_observations`); the time entry selects
+    (F_t, f_t, Sigma_t) and is rounded to the nearest integer. A time index at or past the horizon T uses the last
+    fitted step T - 1 (the step still advances the time entry to t + 1); :meth:`imagine` instead stops a rollout at T.
+    Actions are clipped to [action_low, action_high] before they enter the model (the env executes clipped actions),
+    in :meth:`fit` too; :meth:`linearize` and :meth:`reward_expansion` give the derivatives of the unclipped model at
+    the clipped point.
+
+    :param observation_dim: dx, the size of the (flat) observations
+    :param action_dim: du
+    :param action_low: (du,) lower action bounds in env units (default: -inf)
+    :param action_high: (du,) upper action bounds in env units (default: +inf)
+    :param prior: ``"global"``, ``"gmm"`` or ``None`` (see above) [Levine & Abbeel 2014: GMM; sb3_naf: global, which
+        needs no clustering and carries time-invariant structure]
+    :param prior_strength: n0 = m, the prior's pseudo-samples [Levine & Abbeel 2014; cbfinn/gps: about 1]
+    :param ridge: relative ridge on the [x; u] covariance before conditioning (times each input's variance, see
+        :func:`condition_gaussian`), and the smallest eigenvalue of
+        every fitted covariance [cbfinn/gps: 1e-6]
+    :param reward_fn: (obs, actions, next_obs) -> (B,) rewards in numpy (vectorised); not saved: pass it to :meth:`load`
+    :param reward_ridge: ridge of the quadratic reward fit, relative to the standardised features' scale
+    :param termination_fn: (obs, actions, next_obs) -> (B,) bool; default: the rule of ``env_id`` when given, else no
+        terminations. A custom function is not saved: pass it to :meth:`load`.
+    :param env_id: a registered env id whose termination rule on observations is known
+        (:func:`sb3_naf.dynamics.ensemble.observation_termination_fn`; :meth:`from_env` sets it)
+    :param env_kwargs: the kwargs the env was made with (``env.spec.kwargs``), read by that rule
+    :param imagination_noise: :meth:`imagine` samples x' ~ N(F_t z + f_t, Sigma_t); False: the mean
+    :param gmm_components: the most mixture components of ``prior="gmm"``
+    :param seed: seed of :attr:`rng` (the samples of :meth:`imagine`) and of the mixture's seeding; ``None``: fresh
+        entropy (a callback may then call :meth:`seed` with the algorithm's seed, see :attr:`user_seeded`)
+    """
+
+    #: observations are the model's states (with the time index appended): imagination records no simulator state
+    records_simulator_state = False
+
+    def __init__(
+        self,
+        observation_dim: int,
+        action_dim: int,
+        action_low: np.ndarray | None = None,
+        action_high: np.ndarray | None = None,
+        prior: str | None = "global",
+        prior_strength: float = 1.0,
+        ridge: float = 1e-6,
+        reward_fn: ObservationRewardFn | None = None,
+        reward_ridge: float = 1e-6,
+        termination_fn: ObservationTerminationFn | None = None,
+        env_id: str | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+        imagination_noise: bool = True,
+        gmm_components: int = 5,
+        seed: int | None = None,
+    ) -> None:
+        if int(observation_dim) != observation_dim or observation_dim < 1:
+            raise ValueError(f"observation_dim must be a positive integer, got {observation_dim!r}")
+        if int(action_dim) != action_dim or action_dim < 1:
+            raise ValueError(f"action_dim must be a positive integer, got {action_dim!r}")
+        if prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+        if prior is not None and not prior_strength > 0:
+            raise ValueError(f"prior_strength must be > 0 with a prior, got {prior_strength}")
+        if not ridge >= 0 or not reward_ridge >= 0:
+            raise ValueError(f"ridge and reward_ridge must be >= 0, got {ridge} and {reward_ridge}")
+        if int(gmm_components) != gmm_components or gmm_components < 1:
+            raise ValueError(f"gmm_components must be a positive integer, got {gmm_components!r}")
+        self.observation_dim = int(observation_dim)
+        self.tangent_dim = self.observation_dim
+        self.state_dim = self.observation_dim + 1
+        self.action_dim = int(action_dim)
+        self.action_low = self._bounds(action_low, -np.inf, "action_low")
+        self.action_high = self._bounds(action_high, np.inf, "action_high")
+        if np.any(self.action_low > self.action_high):
+            raise ValueError(f"action_low {self.action_low} exceeds action_high {self.action_high}")
+        self.prior = prior
+        self.prior_strength = float(prior_strength)
+        self.ridge = float(ridge)
+        self.reward_ridge = float(reward_ridge)
+        self.imagination_noise = bool(imagination_noise)
+        self.gmm_components = int(gmm_components)
+        self.reward_fn = reward_fn
+        self.custom_termination = termination_fn is not None
+        self.env_id = env_id
+        self.env_kwargs = (
+            {k: env_kwargs[k] for k in TERMINATION_KWARGS.get(env_id or "", {}) if k in env_kwargs} if env_kwargs else {}
+        )
+        if termination_fn is None and env_id is not None:
+            rule = observation_termination_fn(env_id, self.env_kwargs)
+            if rule is None:
+                raise ValueError(
+                    f"No observation-space termination rule is known for env_id={env_id!r}: pass "
+                    "termination_fn(obs, actions, next_obs) -> (B,) bool, or leave env_id out for no terminations"
+                )
+
+            def env_termination(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+                return rule(next_observations)
+
+            termination_fn = env_termination
+        self.termination_fn: ObservationTerminationFn = termination_fn or no_terminations
+        #: whether the seed came from the user (the constructor); an unseeded model may be seeded by the algorithm
+        self.user_seeded = seed is not None
+        self.seed(seed)
+        self._reset_fit()
+        #: fits done so far
+        self.n_fits = 0
+
+    def _bounds(self, value: np.ndarray | None, default: float, name: str) -> np.ndarray:
+        """:return: (action_dim,) float64 bounds, ``default`` where None"""
+        if value is None:
+            return np.full(self.action_dim, default)
+        bounds = np.asarray(value, dtype=np.float64).reshape(-1)
+        if bounds.size == 1:
+            bounds = np.full(self.action_dim, float(bounds[0]))
+        if bounds.shape != (self.action_dim,) or np.any(np.isnan(bounds)):
+            raise ValueError(f"Expected {name} of shape ({self.action_dim},) without NaN, got {np.shape(value)}")
+        return bounds
+
+    def _reset_fit(self) -> None:
+        dx, du = self.observation_dim, self.action_dim
+        #: T, the fitted horizon (0 before a fit)
+        self.horizon = 0
+        #: (T, dx, dx + du) F_t
+        self.F = np.zeros((0, dx, dx + du))
+        #: (T, dx) f_t
+        self.f = np.zeros((0, dx))
+        #: (T, dx, dx) Sigma_t, symmetric positive definite
+        self.covariance = np.zeros((0, dx, dx))
+        #: (T,) episodes valid at each t
+        self.counts = np.zeros(0, dtype=np.int64)
+        #: (dx,) and (dx, dx): the Gaussian of the first observations (biased covariance + ridge)
+        self.x0_mean = np.zeros(dx)
+        self.x0_covariance = np.eye(dx)
+        #: the pooled linear fit over all valid transitions, used at time steps without data
+        self.global_F = np.zeros((dx, dx + du))
+        self.global_f = np.zeros(dx)
+        self.global_covariance = np.eye(dx)
+        #: the quadratic reward model r(x, u) = c + g^T z + 1/2 z^T H z (``reward_quadratic`` False: none fitted)
+        self.reward_quadratic = False
+        self.reward_c = 0.0
+        self.reward_g = np.zeros(dx + du)
+        self.reward_H = np.zeros((dx + du, dx + du))
+        #: RMSE of the quadratic reward fit on its data (None: no quadratic reward fitted)
+        self.reward_fit_rmse: float | None = None
+        self.is_fitted = False
+        #: (T, dx, dx) Cholesky factors of the covariances (the imagined samples)
+        self._chol: np.ndarray = np.zeros((0, dx, dx))
+
+    @classmethod
+    def from_env(cls, env: gym.Env | VecEnv, **kwargs: Any) -> "TVLGModel":
+        """
+        A model with the env's dimensions (flattened observations) and action bounds and, unless ``termination_fn``
+        is given, the env's termination rule on observations where one is known
+        (:func:`~sb3_naf.dynamics.ensemble.observation_termination_fn`); otherwise it predicts no terminations (with a
+        warning). An env whose observation wrappers change the observation space gets no built-in rule.
+
+        :param env: a Gymnasium env or an SB3 VecEnv with Box observation and action spaces
+        :param kwargs: the constructor's other arguments
+        """
+        obs_space, action_space = env.observation_space, env.action_space
+        if not isinstance(obs_space, spaces.Box) or not isinstance(action_space, spaces.Box) or len(action_space.shape) != 1:
+            raise ValueError(
+                f"TVLGModel needs a Box observation space and a flat Box action space, got {obs_space} and {action_space}"
+            )
+        if "termination_fn" not in kwargs and "env_id" not in kwargs:
+            # As EnsembleModel.from_env: the spec of a gym.Env or of the first env of a (wrapped) DummyVecEnv, else
+            # of the VecEnv's first env (whose observation wrappers cannot be seen from here).
+            single: gym.Env | None = env if isinstance(env, gym.Env) else None
+            if isinstance(env, VecEnv):
+                base = env
+                while isinstance(base, VecEnvWrapper):
+                    base = base.venv
+                if isinstance(base, DummyVecEnv):
+                    single = base.envs[0]
+            if single is not None:
+                spec = single.spec
+                wrapped = single.observation_space != single.unwrapped.observation_space
+            else:
+                spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else None
+                wrapped = False
+            if spec is not None and not wrapped and observation_termination_fn(spec.id, dict(spec.kwargs)) is not None:
+                kwargs["env_id"] = spec.id
+                kwargs["env_kwargs"] = dict(spec.kwargs)
+            else:
+                warnings.warn(
+                    f"No termination rule on observations is known for {getattr(spec, 'id', env)}: the TVLGModel "
+                    "predicts no terminations; pass termination_fn(obs, actions, next_obs) -> (B,) bool if the task has some"
+                )
+        return cls(
+            int(np.prod(obs_space.shape)),
+            int(action_space.shape[0]),
+            action_low=action_space.low,
+            action_high=action_space.high,
+            **kwargs,
+        )
+
+    def seed(self, seed: int | None = None) -> None:
+        """
+        Re-seed :attr:`rng` (the samples of :meth:`imagine`) and the seeding of the ``"gmm"`` prior's mixture; the
+        fitted arrays stay as they are.
+
+        :param seed: ``None``: fresh entropy
+        """
+        rng_seed, fit_seed = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint32)
+        self._seed = seed
+        #: the generator of the imagined samples
+        self.rng = np.random.default_rng(int(rng_seed))
+        self._fit_seed = int(fit_seed)
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # Fitting
+    def _check_data(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray | None,
+        lengths: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+        """:return: observations, actions (clipped), rewards as float64 and the (N, T) mask of valid transitions"""
+        dx, du = self.observation_dim, self.action_dim
+        obs = np.asarray(observations, dtype=np.float64)
+        act = np.asarray(actions, dtype=np.float64)
+        if act.ndim != 3 or act.shape[2] != du or act.shape[0] < 1 or act.shape[1] < 1:
+            raise ValueError(f"Expected actions of shape (N, T, {du}) with N, T >= 1, got {act.shape}")
+        n, horizon = act.shape[:2]
+        if obs.shape != (n, horizon + 1, dx):
+            raise ValueError(f"Expected observations of shape (N, T + 1, dx) = ({n}, {horizon + 1}, {dx}), got {obs.shape}")
+        rew = None
+        if rewards is not None:
+            rew = np.asarray(rewards, dtype=np.float64)
+            if rew.shape != (n, horizon):
+                raise ValueError(f"Expected rewards of shape (N, T) = ({n}, {horizon}), got {rew.shape}")
+        steps = np.arange(horizon)
+        if lengths is None:
+            valid = np.ones((n, horizon), dtype=bool)
+            hint = ": pass lengths for episodes of unequal length (NaN past each length)"
+        else:
+            raw = np.asarray(lengths)
+            if raw.shape != (n,) or not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
+                raise ValueError(f"Expected integer lengths of shape (N,) = ({n},), got {raw.shape} {raw.dtype}")
+            length = raw.astype(np.int64)
+            if np.any(length < 0) or np.any(length > horizon):
+                raise ValueError(f"lengths must lie in [0, T] = [0, {horizon}], got {length.min()}..{length.max()}")
+            valid = steps[None] < length[:, None]
+            hint = " within the lengths"
+        if not valid.any():
+            raise ValueError("The episodes hold no transition (all lengths are 0)")
+        # x_0..x_L of each episode must be finite, and u_t, r_t for t < L.
+        obs_valid = np.concatenate([np.ones((n, 1), dtype=bool), valid], axis=1)
+        if not np.all(np.isfinite(obs[obs_valid])) or not np.all(np.isfinite(act[valid])):
+            raise ValueError(f"The observations or actions contain NaN or inf{hint}")
+        if rew is not None and not np.all(np.isfinite(rew[valid])):
+            raise ValueError(f"The rewards contain NaN or inf{hint}")
+        act = np.clip(act, self.action_low, self.action_high)
+        return obs, act, rew, valid
+
+    def fit(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray | None = None,
+        lengths: np.ndarray | None = None,
+    ) -> "TVLGModel":
+        """
+        Fit (F_t, f_t, Sigma_t) for t = 0..T-1 on N time-aligned episodes (replacing any earlier fit), the Gaussian of
+        the first observations and, with ``rewards`` and no ``reward_fn``, the quadratic reward model.
+
+        :param observations: (N, T + 1, dx) x_0..x_T of each episode (NaN allowed past an episode's length)
+        :param actions: (N, T, du) in env units
+        :param rewards: (N, T), optional
+        :param lengths: (N,) int in [0, T], the valid transitions of each episode (episodes truncated or terminated
+            early); entries past a length are ignored. None: every episode has T transitions (and no NaN)
+        :return: self
+        """
+        obs, act, rew, valid = self._check_data(observations, actions, rewards, lengths)
+        horizon = valid.shape[1]
+        dx, du = self.observation_dim, self.action_dim
+        p = dx + du
+        floor = max(self.ridge, 1e-10)
+
+        # y = [x_t; u_t; x_{t+1}] per episode and time step, zeroed where invalid (so NaN padding never propagates).
+        y = np.concatenate([obs[:, :-1], act, obs[:, 1:]], axis=2)
+        y = np.where(valid[..., None], y, 0.0)
+        counts = valid.sum(axis=0)
+        episodes, times = np.nonzero(valid)
+        points = y[episodes, times]  # (M, dy) the pooled valid transitions
+
+        # The pooled Gaussian: the global prior and the linear fit of the time steps without data.
+        mu_global, sigma_global = _moments(points)
+        global_F, global_f, global_cov = condition_gaussian(mu_global, sigma_global, p, self.ridge, floor)
+
+        # Empirical moments at each t over the episodes valid at t (biased, 1/N_t).
+        n_t = np.maximum(counts, 1).astype(np.float64)
+        mu_hat = y.sum(axis=0) / n_t[:, None]  # (T, dy)
+        centred = np.where(valid[..., None], y - mu_hat[None], 0.0)
+        per_t = np.ascontiguousarray(centred.transpose(1, 0, 2))  # (T, N, dy)
+        s_hat = np.swapaxes(per_t, 1, 2) @ per_t / n_t[:, None, None]  # (T, dy, dy)
+
+        if self.prior is None:
+            sigma = s_hat
+        else:
+            n0 = m = self.prior_strength
+            if self.prior == "global":
+                mu0 = np.broadcast_to(mu_global, mu_hat.shape)
+                phi = n0 * np.broadcast_to(sigma_global, s_hat.shape)
+            else:
+                mu0, sigma0 = self._mixture_prior(points, times, counts)
+                phi = n0 * sigma0
+            # NIW posterior (Levine & Abbeel 2014): the prior's n0 pseudo-samples of covariance Phi / n0, and
+            # the spread between the empirical mean and the prior mean, weighted N m / (N + m).
+            nn = n_t[:, None, None]
+            d = mu_hat - mu0
+            sigma = (nn * s_hat + phi + (nn * m / (nn + m)) * d[:, :, None] * d[:, None, :]) / (nn + n0)
+        F, f, cov = condition_gaussian(mu_hat, sigma, p, self.ridge, floor)
+        empty = counts == 0
+        F[empty], f[empty], cov[empty] = global_F, global_f, global_cov
+
+        self._reset_fit()
+        self.horizon = horizon
+        # C-contiguous, as load() gives them back: the batched products then sum in the same order (exact copies).
+        self.F, self.f, self.covariance = np.ascontiguousarray(F), np.ascontiguousarray(f), np.ascontiguousarray(cov)
+        self.counts = counts.astype(np.int64)
+        self.global_F, self.global_f = np.ascontiguousarray(global_F), np.ascontiguousarray(global_f)
+        self.global_covariance = np.ascontiguousarray(global_cov)
+        # x_0 ~ N(mean, covariance + ridge): with one episode the ridge alone keeps it positive definite.
+        x0_mean, x0_cov = _moments(obs[:, 0])
+        self.x0_mean = x0_mean
+        self.x0_covariance = make_positive_definite(x0_cov + self.ridge * np.eye(dx), floor)
+        if self.reward_fn is None and rew is not None:
+            c, g, h, rmse = fit_quadratic_reward(points[:, :p], rew[episodes, times], self.reward_ridge)
+            self.reward_quadratic = True
+            self.reward_c, self.reward_g, self.reward_H, self.reward_fit_rmse = c, g, np.ascontiguousarray(h), rmse
+        self._chol = np.linalg.cholesky(self.covariance)
+        self.is_fitted = True
+        self.n_fits += 1
+        return self
+
+    def _mixture_prior(self, points: np.ndarray, times: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The ``"gmm"`` prior at each t: the mixture weighted by the mean responsibility of the points at t.
+
+        :param points: (M, dy) pooled transitions
+        :param times: (M,) their time indices
+        :param counts: (T,) points per time index
+        :return: mu0 (T, dy), Sigma0 (T, dy, dy) (including the spread of the component means)
+        """
+        dy = points.shape[1]
+        components = max(1, min(self.gmm_components, len(points) // (2 * dy)))
+        rng = np.random.default_rng(self._fit_seed)
+        weights, means, covs, resp = fit_gaussian_mixture(points, components, rng)
+        horizon = len(counts)
+        mixture = np.zeros((horizon, len(weights)))
+        np.add.at(mixture, times, resp)
+        mixture = np.where(counts[:, None] > 0, mixture / np.maximum(counts, 1)[:, None], weights[None])
+        mu0 = mixture @ means  # (T, dy)
+        spread = means[None] - mu0[:, None]  # (T, K, dy)
+        sigma0 = np.einsum("tk,kij->tij", mixture, covs) + np.einsum("tk,tki,tkj->tij", mixture, spread, spread)
+        return mu0, sigma0
+
+    def fit_store(self, store: TrajectoryStore, recent: int | None = None) -> "TVLGModel":
+        """
+        :meth:`fit` on the episodes of a :class:`~sb3_naf.common.trajectories.TrajectoryStore` (with their rewards and
+        lengths), T = the store's horizon.
+
+        :param store: the store, with the model's dimensions
+        :param recent: only the ``recent`` newest episodes; None: all held
+        :return: self
+        """
+        if store.observation_dim != self.observation_dim or store.action_dim != self.action_dim:
+            raise ValueError(
+                f"The store's dimensions (obs {store.observation_dim}, action {store.action_dim}) do not match the "
+                f"model's (obs {self.observation_dim}, action {self.action_dim})"
+            )
+        if len(store) == 0:
+            raise ValueError("The trajectory store holds no episode")
+        observations, actions, rewards, lengths = store.arrays() if recent is None else store.recent(recent)
+        return self.fit(observations, actions, rewards, lengths)
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # The DynamicsModel view: states [x, t]
+    def states_from_observations(self, observations: np.ndarray, time_steps: np.ndarray) -> np.ndarray:
+        """
+        :param observations: (B, obs_dim) (or (B, *obs_shape), flattened)
+        :param time_steps: (B,) each observation's step index in its episode
+        :return: (B, obs_dim + 1) states [x, t]
+        """
+        obs = np.asarray(observations, dtype=np.float64)
+        obs = obs.reshape(len(obs), -1)
+        time = np.asarray(time_steps, dtype=np.float64).reshape(-1)
+        if obs.shape[1] != self.observation_dim or len(time) != len(obs):
+            raise ValueError(
+                f"Expected observations (B, {self.observation_dim}) and time_steps (B,), got {obs.shape} and {time.shape}"
+            )
+        return np.concatenate([obs, time[:, None]], axis=1)
+
+    def state_difference(self, states: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """
+        :param states: (B, obs_dim + 1)
+        :param reference: (B, obs_dim + 1) or (obs_dim + 1,)
+        :return: (B, obs_dim), the time entries ignored
+        """
+        dx = self.observation_dim
+        return np.asarray(states)[..., :dx] - np.asarray(reference)[..., :dx]
+
+    def _require_fitted(self) -> None:
+        if not self.is_fitted:
+            raise RuntimeError("The TVLGModel has not been fitted: call fit() or fit_store() first")
+
+    def _require_reward(self) -> None:
+        if self.reward_fn is None and not self.reward_quadratic:
+            raise RuntimeError(
+                "The TVLGModel has no reward model (a dynamics-only fit): pass rewards to fit() / fit_store(), or "
+                "reward_fn(obs, actions, next_obs) to the constructor"
+            )
+
+    def _split(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        :param states: (B, obs_dim + 1)
+        :param actions: (B, action_dim)
+        :return: observations (B, dx), clipped actions (B, du), time indices (B,) and their fitted steps (B,) in [0, T-1]
+        """
+        self._require_fitted()
+        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        actions = np.atleast_2d(np.asarray(actions, dtype=np.float64))
+        if (
+            states.ndim != 2
+            or actions.ndim != 2
+            or states.shape[1] != self.state_dim
+            or actions.shape[1] != self.action_dim
+            or len(states) != len(actions)
+        ):
+            raise ValueError(
+                f"Expected states (B, obs_dim + 1) = (B, {self.state_dim}) and actions (B, {self.action_dim}), got "
+                f"{states.shape} and {actions.shape}"
+            )
+        time = self._time_indices(states[:, -1])
+        return states[:, :-1], np.clip(actions, self.action_low, self.action_high), time, np.minimum(time, self.horizon - 1)
+
+    @staticmethod
+    def _time_indices(values: np.ndarray) -> np.ndarray:
+        time = np.rint(np.asarray(values, dtype=np.float64))
+        if not np.all(np.isfinite(time)) or np.any(time < 0):
+            raise ValueError(f"Time indices must be finite and >= 0, got {values}")
+        return time.astype(np.int64)
+
+    def _mean_next(self, observations: np.ndarray, actions: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """:return: (B, dx) F_t [x; u] + f_t with each row's t = ``steps``"""
+        z = np.concatenate([observations, actions], axis=1)
+        return np.einsum("bij,bj->bi", self.F[steps], z) + self.f[steps]
+
+    def _rewards(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+        """:return: (B,) the reward model at (x, u, x') (actions already clipped)"""
+        self._require_reward()
+        if self.reward_fn is not None:
+            return np.asarray(self.reward_fn(observations, actions, next_observations), dtype=np.float64).reshape(-1)
+        z = np.concatenate([observations, actions], axis=1)
+        return self.reward_c + z @ self.reward_g + 0.5 * np.einsum("bi,ij,bj->b", z, self.reward_H, z)
+
+    def _terminations(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+        return np.asarray(self.termination_fn(observations, actions, next_observations), dtype=bool).reshape(-1)
+
+    def transition(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """
+        The mean next states [F_t z + f_t, t + 1] (works without a reward model).
+
+        :param states: (B, obs_dim + 1)
+        :param actions: (B, action_dim), env units
+        :return: (B, obs_dim + 1)
+        """
+        obs, act, time, steps = self._split(states, actions)
+        return np.concatenate([self._mean_next(obs, act, steps), (time + 1.0)[:, None]], axis=1)
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
+        """
+        The mean transition (deterministic) with the reward model's rewards at (x, u, x') and the terminations.
+        Rows may have different t; t >= T uses the last fitted step T - 1.
+
+        :param states: (B, obs_dim + 1) [x, t]
+        :param actions: (B, action_dim), env units (clipped to the bounds)
+        :return: next states (B, obs_dim + 1) [x', t + 1], rewards (B,), terminated (B,)
+        """
+        obs, act, time, steps = self._split(states, actions)
+        next_obs = self._mean_next(obs, act, steps)
+        rewards = self._rewards(obs, act, next_obs)
+        next_states = np.concatenate([next_obs, (time + 1.0)[:, None]], axis=1)
+        return StepResult(next_states, rewards, self._terminations(obs, act, next_obs))
+
+    def reward(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+        """
+        The reward model at (x, u, x') in one batched call (the quadratic model ignores x').
+
+        :param states: (B, obs_dim + 1)
+        :param actions: (B, action_dim)
+        :param next_states: (B, obs_dim + 1)
+        :return: (B,)
+        """
+        obs, act, _, _ = self._split(states, actions)
+        next_obs = np.atleast_2d(np.asarray(next_states, dtype=np.float64))[:, : self.observation_dim]
+        return self._rewards(obs, act, next_obs)
+
+    def linearize(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        A_t = F_t[:, :dx], B_t = F_t[:, dx:] with t from each state's time entry (clamped to T - 1).
+
+        :param states: (T', obs_dim + 1)
+        :param actions: (T', action_dim)
+        :return: A (T', dx, dx), B (T', dx, du)
+        """
+        _, _, _, steps = self._split(states, actions)
+        F = self.F[steps]
+        dx = self.observation_dim
+        return F[:, :, :dx].copy(), F[:, :, dx:].copy()
+
+    def reward_expansion(self, states: np.ndarray, actions: np.ndarray) -> RewardExpansion:
+        """
+        Quadratic expansion of r_t(x, u) = r(x, u, F_t z + f_t) (the mean transition): exact for the quadratic reward
+        model; for a ``reward_fn``, central finite differences with steps 1e-4 max(1, |z_i|), batched (1 + 2 p^2
+        evaluations per point, p = dx + du, in calls of at most about 65536 rows).
+
+        :param states: (T', obs_dim + 1)
+        :param actions: (T', action_dim)
+        """
+        obs, act, _, steps = self._split(states, actions)
+        self._require_reward()
+        dx = self.observation_dim
+        z = np.concatenate([obs, act], axis=1)
+        horizon, p = z.shape
+        if self.reward_fn is None:
+            grad = self.reward_g + z @ self.reward_H  # H symmetric
+            r = self.reward_c + z @ self.reward_g + 0.5 * np.einsum("bi,ij,bj->b", z, self.reward_H, z)
+            h = np.broadcast_to(self.reward_H, (horizon, p, p))
+            return RewardExpansion(
+                r, grad[:, :dx], grad[:, dx:], h[:, :dx, :dx].copy(), h[:, dx:, dx:].copy(), h[:, dx:, :dx].copy()
+            )
+        # Perturbation patterns (in units of each coordinate's step): 0, +-e_i, and +-e_i +-e_j for i < j.
+        eye = np.eye(p)
+        rows, cols = np.triu_indices(p, k=1)
+        pairs = [sa * eye[rows] + sb * eye[cols] for sa, sb in ((1, 1), (1, -1), (-1, 1), (-1, -1))]
+        patterns = np.concatenate([np.zeros((1, p)), eye, -eye, *pairs])  # (1 + 2p + 4 p (p - 1) / 2, p)
+        step = 1e-4 * np.maximum(1.0, np.abs(z))  # (T', p)
+        values = np.empty((horizon, len(patterns)))
+        chunk = max(1, 65_536 // len(patterns))  # rows per reward_fn call: bounds the memory of the perturbed points
+        for begin in range(0, horizon, chunk):
+            part = slice(begin, begin + chunk)
+            flat = (z[part, None, :] + patterns[None] * step[part, None, :]).reshape(-1, p)  # (rows x P, p)
+            next_obs = self._mean_next(flat[:, :dx], flat[:, dx:], np.repeat(steps[part], len(patterns)))
+            values[part] = self._rewards(flat[:, :dx], flat[:, dx:], next_obs).reshape(-1, len(patterns))
+        r = values[:, 0]
+        plus, minus = values[:, 1 : 1 + p], values[:, 1 + p : 1 + 2 * p]
+        grad = (plus - minus) / (2.0 * step)
+        hess = np.zeros((horizon, p, p))
+        idx = np.arange(p)
+        hess[:, idx, idx] = (plus - 2.0 * r[:, None] + minus) / step**2
+        n_pairs = len(rows)
+        pp, pm, mp, mm = (values[:, 1 + 2 * p + k * n_pairs : 1 + 2 * p + (k + 1) * n_pairs] for k in range(4))
+        off = (pp - pm - mp + mm) / (4.0 * step[:, rows] * step[:, cols])
+        hess[:, rows, cols] = off
+        hess[:, cols, rows] = off
+        return RewardExpansion(r, grad[:, :dx], grad[:, dx:], hess[:, :dx, :dx], hess[:, dx:, dx:], hess[:, dx:, :dx])
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # Imagination
+    def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
+        """
+        Closed-loop rollouts of ``length`` steps under ``policy`` from each start's observation at its time index
+        ``starts.time_steps``. Each step samples x' ~ N(F_t z + f_t, Sigma_t) with :attr:`rng` (the mean without
+        ``imagination_noise``); rewards are the reward model's at (x, u, x'). A rollout stops after its first predicted
+        termination, and at the horizon: once its time reaches T its remaining steps are ``valid=False`` and
+        ``terminated=False`` (a truncation; a start at t >= T has no valid step).
+
+        :param starts: ``m`` start points (observations and time_steps are used)
+        :param policy: (obs (k, *obs_shape), rollout indices (k,)) -> actions (k, action_dim) in env units
+        :param length: l, the rollout length
+        :return: the rollouts, arrays of shape (m, l, ...)
+        """
+        self._require_fitted()
+        self._require_reward()
+        obs0 = np.array(starts.observations, dtype=np.float64)
+        m = len(obs0)
+        obs_shape = obs0.shape[1:]
+        x = obs0.reshape(m, -1)
+        if x.shape[1] != self.observation_dim:
+            raise ValueError(f"Expected start observations with {self.observation_dim} entries, got shape {obs0.shape}")
+        time = self._time_indices(np.asarray(starts.time_steps).reshape(-1))
+        if len(time) != m:
+            raise ValueError(f"Expected time_steps of shape ({m},), got {np.shape(starts.time_steps)}")
+        out = ImaginedRollouts(
+            np.zeros((m, length, *obs_shape)),
+            np.zeros((m, length, self.action_dim)),
+            np.zeros((m, length)),
+            np.zeros((m, length, *obs_shape)),
+            np.zeros((m, length), dtype=bool),
+            np.zeros((m, length), dtype=bool),
+        )
+        alive = time < self.horizon
+        for k in range(length):
+            idx = np.flatnonzero(alive)
+            if len(idx) == 0:
+                break
+            obs_view = x[idx].reshape(len(idx), *obs_shape)
+            actions = np.asarray(policy(obs_view, idx), dtype=np.float64).reshape(len(idx), -1)
+            u = np.clip(actions, self.action_low, self.action_high)
+            steps = time[idx]  # < T for running rollouts
+            next_x = self._mean_next(x[idx], u, steps)
+            if self.imagination_noise:
+                noise = self.rng.standard_normal(next_x.shape)
+                next_x = next_x + np.einsum("bij,bj->bi", self._chol[steps], noise)
+            terminated = self._terminations(x[idx], u, next_x)
+            out.observations[idx, k] = obs_view
+            out.actions[idx, k] = actions
+            out.rewards[idx, k] = self._rewards(x[idx], u, next_x)
+            out.next_observations[idx, k] = next_x.reshape(len(idx), *obs_shape)
+            out.terminated[idx, k] = terminated
+            out.valid[idx, k] = True
+            x[idx] = next_x
+            time[idx] += 1
+            alive[idx] = ~terminated & (time[idx] < self.horizon)
+        return out
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # Persistence
+    def _config(self) -> dict[str, Any]:
+        return {
+            "observation_dim": self.observation_dim,
+            "action_dim": self.action_dim,
+            "prior": self.prior,
+            "prior_strength": self.prior_strength,
+            "ridge": self.ridge,
+            "reward_ridge": self.reward_ridge,
+            "env_id": self.env_id,
+            "env_kwargs": self.env_kwargs,
+            "imagination_noise": self.imagination_noise,
+            "gmm_components": self.gmm_components,
+            "seed": self._seed,
+        }
+
+    def save(self, path: str | Path) -> None:
+        """
+        Write the constructor options and every fitted array to an ``.npz`` file at ``path`` (exactly that name). A
+        ``reward_fn`` or custom ``termination_fn`` is not written: pass them to :meth:`load` again.
+
+        :param path: file path
+        """
+        state = {
+            "format": SAVE_FORMAT,
+            "config": self._config(),
+            "user_seeded": self.user_seeded,
+            "custom_reward": self.reward_fn is not None,
+            "custom_termination": self.custom_termination,
+            "n_fits": self.n_fits,
+            "is_fitted": self.is_fitted,
+            "horizon": self.horizon,
+            "reward_quadratic": self.reward_quadratic,
+            "reward_c": self.reward_c,
+            "reward_fit_rmse": self.reward_fit_rmse,
+        }
+        arrays = {
+            name: getattr(self, name)
+            for name in (
+                "action_low",
+                "action_high",
+                "F",
+                "f",
+                "covariance",
+                "counts",
+                "x0_mean",
+                "x0_covariance",
+                "global_F",
+                "global_f",
+                "global_covariance",
+                "reward_g",
+                "reward_H",
+            )
+        }
+        with open(path, "wb") as file:
+            np.savez(file, state=np.array(json.dumps(state)), **arrays)
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        reward_fn: ObservationRewardFn | None = None,
+        termination_fn: ObservationTerminationFn | None = None,
+    ) -> "TVLGModel":
+        """
+        Rebuild a saved model: the same F, f, covariances and step outputs. Its random numbers restart from the saved
+        seed (call :meth:`seed` to choose another).
+
+        :param path: file written by :meth:`save`
+        :param reward_fn: required when the saved model had one (it is not saved), e.g. ``TVLGModel.load(path,
+            reward_fn=...)``
+        :param termination_fn: required when the saved model had a custom one
+        """
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+        try:
+            state = json.loads(str(arrays.pop("state")))
+        except (KeyError, ValueError) as error:
+            raise ValueError(f"{path} is not a TVLGModel file") from error
+        if state.get("format") != SAVE_FORMAT:
+            raise ValueError(f"{path} is not a TVLGModel file of format {SAVE_FORMAT}")
+        if state["custom_reward"] and reward_fn is None:
+            raise ValueError(f"The model saved in {path} had a reward_fn, which is not saved: pass it to load()")
+        if state["custom_termination"] and termination_fn is None:
+            raise ValueError(f"The model saved in {path} had a custom termination_fn, which is not saved: pass it to load()")
+        config = dict(state["config"])
+        model = cls(
+            action_low=arrays.pop("action_low"),
+            action_high=arrays.pop("action_high"),
+            reward_fn=reward_fn,
+            termination_fn=termination_fn,
+            **config,
+        )
+        model.custom_termination = bool(state["custom_termination"])
+        model.user_seeded = bool(state["user_seeded"])
+        model.n_fits = int(state["n_fits"])
+        for name, value in arrays.items():
+            setattr(model, name, value)
+        model.counts = model.counts.astype(np.int64)
+        model.horizon = int(state["horizon"])
+        model.reward_quadratic = bool(state["reward_quadratic"])
+        model.reward_c = float(state["reward_c"])
+        model.reward_fit_rmse = None if state["reward_fit_rmse"] is None else float(state["reward_fit_rmse"])
+        model.is_fitted = bool(state["is_fitted"])
+        model._chol = np.linalg.cholesky(model.covariance) if model.is_fitted else model._chol
+        return model
+
+    def __repr__(self) -> str:
+        return (
+            f"TVLGModel(obs_dim={self.observation_dim}, action_dim={self.action_dim}, prior={self.prior!r}, "
+            f"horizon={self.horizon}, fitted={self.is_fitted})"
+        )

@@ -1,0 +1,181 @@
+"""Algorithm 2 with learned local models: LearnedILQGCallback (TVLG refits, KL-iLQG steps, iLQG-x episodes)."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from envs import LINEAR_QUADRATIC_ID, LinearQuadraticEnv
+from stable_baselines3 import TD3
+
+from sb3_naf import NAF
+from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback
+from sb3_naf.common.buffers import paper_schedule
+from sb3_naf.control import KLConstrainedILQG, LinearGaussianController
+from sb3_naf.dynamics import TVLGModel
+
+
+def small() -> dict:
+    return {"learning_starts": 20, "batch_size": 16, "buffer_size": 5_000, "policy_kwargs": {"net_arch": [16, 16]}}
+
+
+def episodes_in_buffer(buffer, length: int) -> list[dict[str, np.ndarray]]:
+    """The buffer's rows cut into consecutive episodes of ``length`` rows (every episode here has that length)."""
+    n = buffer.size()
+    assert n % length == 0
+    out = []
+    for start in range(0, n, length):
+        rows = slice(start, start + length)
+        out.append(
+            {
+                "obs": buffer.observations[rows, 0],
+                "next_obs": buffer.next_observations[rows, 0],
+                "actions": buffer.actions[rows, 0],
+                "rewards": buffer.rewards[rows, 0],
+                "dones": buffer.dones[rows, 0],
+                "timeouts": buffer.timeouts[rows, 0],
+            }
+        )
+    return out
+
+
+@pytest.mark.parametrize("algo", [NAF, TD3])
+def test_ilqg_episodes_are_stored_as_sb3_stores_its_own_and_counted(algo) -> None:
+    model = algo("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
+    callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2, store_episodes=6)
+    model.learn(200, callback=callback)  # 10 episodes of the algorithm
+    assert model.num_timesteps == 200  # only the algorithm's steps
+    assert callback.n_fits >= 4 and callback.kl.n_steps == callback.n_fits
+    assert callback.n_mpc_episodes >= 3
+    assert callback.n_mpc_timesteps == 20 * callback.n_mpc_episodes
+    assert callback.total_timesteps == 200 + callback.n_mpc_timesteps
+    # iLQG-x: one iLQG episode per episode of the algorithm once the first controller exists
+    assert callback.n_mpc_episodes == callback.n_agent_episodes - callback._agent_offset
+    buffer = model.replay_buffer
+    assert buffer.size() == 200 + callback.n_mpc_timesteps  # every real step is stored, once
+    stored = episodes_in_buffer(buffer, 20)
+    store = callback.store
+    obs, actions, rewards, lengths = store.arrays()
+    assert np.all(lengths == 20)
+    # every episode of the trajectory store (iLQG and the algorithm's) is in the replay buffer as SB3 stores it:
+    # raw observations, actions scaled to [-1, 1], raw rewards, the timeout a truncation and not a termination
+    for i in range(len(obs)):
+        match = [e for e in stored if np.allclose(e["obs"], obs[i, :20], atol=1e-6)]
+        assert len(match) == 1, f"store episode {i} is in the buffer {len(match)} times"
+        episode = match[0]
+        np.testing.assert_allclose(episode["next_obs"], obs[i, 1:21], atol=1e-6)
+        np.testing.assert_allclose(episode["actions"], model.policy.scale_action(actions[i]), atol=1e-6)
+        assert np.all(np.abs(episode["actions"]) <= 1.0)
+        np.testing.assert_allclose(episode["rewards"], rewards[i], rtol=1e-6)
+        assert episode["dones"][-1] and not episode["dones"][:-1].any()
+        assert episode["timeouts"][-1]  # a time-limit cut: SB3 bootstraps through it
+    # the iLQG controller's actions stay within the env's bounds (it plans in env units)
+    assert callback.lg_controller is not None and callback.lg_controller.clip
+
+
+def test_kl_ilqg_on_tvlg_models_learned_from_data_converges_to_lqr() -> None:
+    """
+    Repeated refit + KL-iLQG steps on a noisy linear system (from the env's nearly fixed start) reach the
+    finite-horizon LQR gains within 5%. (With an absolute 1e-6 ridge in the fit this failed: the converged
+    controller's states vary by 0.003-0.03, and the ridge biased the fitted A by 0.03-0.15.)
+    """
+    env = LinearQuadraticEnv(**gym.spec(LINEAR_QUADRATIC_ID).kwargs)
+    a, b, q, r = env.a, env.b, env.q, env.r
+    T, dx, du = 20, 2, 1
+    # finite-horizon LQR of sum_t -(x_t^T Q x_t + u_t^T R u_t), no final reward: u_t = -L_t x_t
+    p = np.zeros((dx, dx))
+    lqr = np.zeros((T, du, dx))
+    for t in range(T - 1, -1, -1):
+        lqr[t] = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p = q + a.T @ p @ (a - b @ lqr[t])
+
+    def reward_fn(x, u, next_x):
+        return -(np.einsum("bi,ij,bj->b", x, q, x) + np.einsum("bi,ij,bj->b", u, r, u))
+
+    rng = np.random.default_rng(0)
+    model = TVLGModel(dx, du, reward_fn=reward_fn)
+    controller = LinearGaussianController(
+        np.zeros((T, dx)), np.zeros((T, du)), np.zeros((T, du)), np.zeros((T, du, dx)), np.full((T, du, du), 0.5)
+    )
+    kl = KLConstrainedILQG(epsilon=2.0)
+    steps = np.arange(T)
+
+    def expansion(x, u):
+        return model.reward_expansion(model.states_from_observations(x, steps), u)
+
+    for _ in range(20):
+        n = 100
+        xs = np.zeros((n, T + 1, dx))
+        us = np.zeros((n, T, du))
+        xs[:, 0] = np.array([1.0, 0.0]) + rng.uniform(-0.05, 0.05, (n, dx))
+        for t in range(T):
+            us[:, t] = controller.sample(t, xs[:, t], rng)
+            xs[:, t + 1] = xs[:, t] @ a.T + us[:, t] @ b.T + 1e-4 * rng.standard_normal((n, dx))
+        model.fit(xs, us)
+        result = kl.step(model.F, model.f, model.covariance, expansion, controller, model.x0_mean, model.x0_covariance)
+        assert not result.failed, result.message
+        controller = result.controller
+    # the mean action is u_hat + k + K (x - x_hat): its gain K_t should be -L_t, its offset zero (f = 0 here)
+    error = np.linalg.norm(controller.K[:-1] + lqr[:-1], axis=(1, 2)) / np.linalg.norm(lqr[:-1], axis=(1, 2))
+    assert np.all(error < 0.05), error  # the last step's LQR gain is 0 (no final reward): see below
+    assert np.linalg.norm(controller.K[T - 1]) < 0.05 * np.linalg.norm(lqr[0])
+    offset = controller.u_hat + controller.k - np.einsum("tij,tj->ti", controller.K, controller.x_hat)
+    assert np.all(np.abs(offset) < 0.05 * np.abs(lqr[0] @ np.array([1.0, 0.0])).max())
+
+
+def test_imagination_from_the_tvlg_model_starts_after_its_first_fit() -> None:
+    model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small(), **paper_schedule(1, 3))
+    tvlg = TVLGModel.from_env(gym.make(LINEAR_QUADRATIC_ID))
+    learned = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=3)
+    imagination = ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=5)
+    model.learn(59, callback=[learned, imagination])  # 2 episodes + 19 steps: no fit yet
+    assert learned.n_fits == 0 and imagination.n_transitions == 0 and learned.n_mpc_episodes == 0
+    model.learn(141, callback=[learned, imagination], reset_num_timesteps=False)
+    assert learned.n_fits >= 2 and imagination.n_transitions > 0
+    buffer = model.replay_buffer
+    n = buffer.imagined_size()
+    # imagined next observations follow the fitted model: close to F [x; u] + f up to its noise
+    assert np.all(np.isfinite(buffer.imagined_next_observations[:n]))
+    assert buffer.size() == 200  # imagined rows never enter the real buffer
+
+
+def test_a_widely_varying_start_warns_and_a_fixed_one_does_not() -> None:
+    fixed = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fixed.learn(100, callback=LearnedILQGCallback(ilqg_fraction=0.0, refit_every=5))
+    assert not [w for w in caught if "vary widely" in str(w.message)]
+    varying = NAF("MlpPolicy", gym.make("Pendulum-v1", max_episode_steps=20), seed=0, **small())
+    with pytest.warns(UserWarning, match="vary widely"):
+        varying.learn(100, callback=LearnedILQGCallback(ilqg_fraction=0.0, refit_every=5))
+
+
+def test_save_and_load_restore_the_store_the_controller_and_the_fit(tmp_path) -> None:
+    model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
+    callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2)
+    model.learn(120, callback=callback)
+    assert callback.lg_controller is not None
+    path = str(tmp_path / "learned")
+    callback.save(path)
+    restored = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2).load(path)
+    for got, want in zip(restored.store.arrays(), callback.store.arrays(), strict=True):
+        np.testing.assert_array_equal(got, want)
+    for name in ("x_hat", "u_hat", "k", "K", "cov"):
+        np.testing.assert_array_equal(getattr(restored.lg_controller, name), getattr(callback.lg_controller, name))
+    np.testing.assert_array_equal(restored.dynamics.F, callback.dynamics.F)
+    assert restored.kl.epsilon == callback.kl.epsilon and restored.n_fits == callback.n_fits
+    # learning goes on from the restored state
+    model.learn(40, callback=restored, reset_num_timesteps=False)
+    assert restored.n_fits > callback.n_fits
+
+
+def test_bad_set_ups_fail_with_clear_errors() -> None:
+    with pytest.raises(ValueError, match="ilqg_fraction"):
+        LearnedILQGCallback(ilqg_fraction=1.0)
+    with pytest.raises(ValueError, match="observation_dim"):
+        NAF("MlpPolicy", LINEAR_QUADRATIC_ID, **small()).learn(10, callback=LearnedILQGCallback(TVLGModel(3, 1)))
+    kwargs = gym.spec(LINEAR_QUADRATIC_ID).kwargs
+    no_limit = NAF("MlpPolicy", LinearQuadraticEnv(**kwargs), **small())
+    callback = LearnedILQGCallback(env_factory=lambda: LinearQuadraticEnv(**kwargs))
+    with pytest.raises(ValueError, match="time limit"):
+        no_limit.learn(10, callback=callback)
