@@ -13,6 +13,9 @@ Variants (``--variants``):
 - ``naf_imr_mpc0.5``, ``naf_imr_mpc1``: ImR with MPC-0.5 / MPC-1 (the paper's "ImR,0.5" and "ImR,1" rows)
 - ``naf_imr_ensemble``: ImR on a learned probabilistic NN ensemble (``EnsembleModel``), refitted every 1000 steps
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
+- ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
+  refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
+  episodes), run by ``benchmarks/learned_models.py``
 
 Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env).
 Table 2's form: best evaluation return and the real episodes needed to come within 5% of that best value; also the
@@ -30,6 +33,10 @@ import argparse
 import csv
 import os
 import sys
+
+# One BLAS thread per run (before numpy loads OpenBLAS): two runs share the 2 cores, and threaded BLAS made the TVLG
+# fits' small matrix products about 13x slower on a busy machine.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -42,7 +49,20 @@ from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown
 from learning import build_model
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
-VARIANTS = ("naf", "naf_mpc0.5", "naf_imr", "naf_imr_tau", "naf_imr_mpc0.5", "naf_imr_mpc1", "naf_imr_ensemble", "td3_imr")
+VARIANTS = (
+    "naf",
+    "naf_mpc0.5",
+    "naf_imr",
+    "naf_imr_tau",
+    "naf_imr_mpc0.5",
+    "naf_imr_mpc1",
+    "naf_imr_ensemble",
+    "td3_imr",
+    # learned local models (benchmarks/learned_models.py)
+    "naf_imr_tvlg",
+    "naf_ilqg0.5",
+    "naf_imr_tvlg_ilqg0.5",
+)
 LABELS = {
     "naf": "NAF",
     "naf_mpc0.5": "NAF + MPC-0.5",
@@ -52,17 +72,24 @@ LABELS = {
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
     "naf_imr_ensemble": "NAF + ImR (ensemble)",
     "td3_imr": "TD3 + ImR (true)",
+    "naf_imr_tvlg": "NAF + ImR (TVLG)",
+    "naf_ilqg0.5": "NAF + iLQG-0.5 (TVLG)",
+    "naf_imr_tvlg_ilqg0.5": "NAF + ImR + iLQG-0.5 (TVLG)",
 }
 
 
-def parse(variant: str) -> tuple[str, str | None, float]:
-    """:return: (algo, imagination dynamics or None, MPC fraction)"""
+def parse(variant: str) -> tuple[str, str | None, float, float]:
+    """
+    :return: (algo, imagination dynamics or None, MPC fraction, iLQG fraction): ``<algo>[_imr[_ensemble|_tvlg]]``
+        ``[_mpc<x>][_ilqg<x>][_tau]``
+    """
     algo = variant.split("_")[0]
     dynamics = None
     if "_imr" in variant:
-        dynamics = "ensemble" if variant.endswith("_ensemble") else "true"
-    fraction = float(variant.split("mpc")[1]) if "mpc" in variant else 0.0
-    return algo, dynamics, fraction
+        dynamics = "ensemble" if "_ensemble" in variant else "tvlg" if "_tvlg" in variant else "true"
+    mpc = float(variant.split("_mpc")[1].split("_")[0]) if "_mpc" in variant else 0.0
+    ilqg = float(variant.split("_ilqg")[1].split("_")[0]) if "_ilqg" in variant else 0.0
+    return algo, dynamics, mpc, ilqg
 
 
 def run_path(run_dir: str, env_id: str, variant: str, seed: int) -> str:
@@ -76,19 +103,26 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    from sb3_naf.callbacks import ImaginationRolloutCallback, MPCEpisodeCallback, default_mpc_factory
+    from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback, MPCEpisodeCallback, default_mpc_factory
     from sb3_naf.common.buffers import paper_schedule
-    from sb3_naf.dynamics import EnsembleModel
+    from sb3_naf.dynamics import EnsembleModel, TVLGModel
 
     th.set_num_threads(1)
     if os.path.exists(path):
         return path  # resume: finished earlier
-    algo, dynamics, fraction = parse(variant)
+    algo, dynamics, fraction, ilqg_fraction = parse(variant)
     tau = 0.005 if variant.endswith("_tau") else None  # NAF's and TD3's default tau
     overrides = paper_schedule(1, args.rollout_length, tau=tau) if dynamics else {}
     model, _ = build_model(algo, env_id, seed, **overrides)
     callbacks: list[Any] = []
-    mpc = None
+    mpc: Any = None
+    tvlg = None
+    if dynamics == "tvlg" or ilqg_fraction > 0:
+        # Algorithm 2 with learned local models: TVLG refits on the last 10 real episodes every 5, a KL-iLQG step per
+        # refit and iLQG-x episodes (counted as real samples, like MPC's)
+        tvlg = TVLGModel.from_env(gym.make(env_id))
+        mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=10)
+        callbacks.append(mpc)
     if fraction > 0:
         # benchmarks/mpc_mixing.py's controller: H = 20, one iLQG iteration per step, forward differences
         factory = default_mpc_factory(
@@ -98,7 +132,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
         callbacks.append(mpc)
     imagination = None
     if dynamics is not None:
-        model_arg: Any = "true" if dynamics == "true" else EnsembleModel.from_env(gym.make(env_id))
+        model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(gym.make(env_id))
         imagination = ImaginationRolloutCallback(
             model_arg, rollout_length=args.rollout_length, n_rollouts=args.rollout_length, rollout_freq=args.rollout_length
         )

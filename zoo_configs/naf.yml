@@ -31,3 +31,29 @@ sb3_naf/Canada2d-v0:
   noise_type: 'normal'
   noise_std: 0.3
   policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+# The paper's local-linear-model tasks (Sec. 5.3; benchmarks/learned_models.py): fixed or low-variance initial states.
+# Gaussian noise 0.3, the paper's exploration size in its model-based runs; untuned on these tasks.
+sb3_naf/Peg-v0:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.3
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/CartpoleSwingup-v0:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.3
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/Reacher3FixedTarget-v0:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.3
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"

@@ -101,8 +101,11 @@ class LearnedILQGCallback(MPCEpisodeCallback):
     - The KL bound epsilon adapts after each step from the predicted against the actual improvement of the episodes
       the controller ran (``KLConstrainedILQG.adjust_epsilon``).
     - Local models need episodes that look alike: the paper used them on tasks with a fixed or low-variance initial
-      state. A ``UserWarning`` is raised once when the initial observations vary widely (mean over dimensions of
-      std(x_0) / std(x) above ``start_spread_warning``).
+      state. A ``UserWarning`` is raised once when the initial observations vary widely: some observation dimension
+      varies about as much between episode starts as over whole episodes (max over dimensions of std(x_0) / std(x)
+      above ``start_spread_warning``). With random actions (scale 0.3, 10 episodes) that ratio is 0.14 on
+      sb3_naf/Reacher3FixedTarget-v0, 0.23 on Peg-v0 and 0.57 on CartpoleSwingup-v0, but 1.0 on Reacher-v5 (its
+      random target), 1.05 on Pendulum-v1 and 1.33 on Canada2d-v0.
     - ``ilqg_fraction=0``: no iLQG episodes, only the refits (for imagination from the TVLG model). MPC-1's form
       (x = 1) is refused: the models are fitted from the algorithm's own episodes first.
     - Needs a time limit (``max_episode_steps``: the TVLG horizon T), ``n_envs=1``, Box spaces. Episodes that end
@@ -139,7 +142,7 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         seed: int | None = None,
         train_on_mpc_steps: bool = True,
         env_factory: EnvFactory | None = None,
-        start_spread_warning: float | None = 0.5,
+        start_spread_warning: float | None = 0.8,
         verbose: int = 0,
     ) -> None:
         if not 0.0 <= ilqg_fraction < 1.0:
@@ -348,11 +351,12 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         valid = np.arange(obs.shape[1])[None, :] <= lengths[:, None]
         spread = np.std(obs[:, 0], axis=0)
         overall = np.std(obs[valid], axis=0)
-        ratio = float(np.mean(spread / np.maximum(overall, 1e-8)))
+        ratio = float(np.max(spread / np.maximum(overall, 1e-8)))
         if ratio > self.start_spread_warning:
             self._warned = True
             warnings.warn(
-                f"LearnedILQGCallback: the initial observations vary widely (mean std(x_0) / std(x) = {ratio:.2f} > "
+                "LearnedILQGCallback: the initial observations vary widely (max over dimensions of std(x_0) / std(x) = "
+                f"{ratio:.2f} > "
                 f"{self.start_spread_warning}): time-varying linear models fit tasks with a fixed or low-variance "
                 "initial state (the paper's Peg, Cartpole, Gripper, a fixed-target Reacher); expect poor iLQG episodes",
                 UserWarning,
@@ -382,6 +386,9 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         :param path: file stem
         """
         assert self.store is not None
+        folder = os.path.dirname(path)
+        if folder:
+            os.makedirs(folder, exist_ok=True)
         data: dict[str, Any] = {f"store_{k}": v for k, v in self.store.state_dict().items()}
         data.update(
             epsilon=self.kl.epsilon,

@@ -11,6 +11,9 @@ NAF_N_TIMESTEPS: dict[str, int] = {
     "Pendulum-v1": 10_000,
     "Reacher-v5": 30_000,
     "sb3_naf/Canada2d-v0": 100_000,
+    "sb3_naf/Peg-v0": 20_000,
+    "sb3_naf/CartpoleSwingup-v0": 20_000,
+    "sb3_naf/Reacher3FixedTarget-v0": 20_000,
 }
 
 #: ``NAF.learn()``'s budget for an env without an entry in :data:`NAF_N_TIMESTEPS` [sb3_naf: 100k env steps]:

@@ -1,0 +1,221 @@
+"""
+Algorithm 2 with learned local models, the paper's Table 2 form on its fixed-start tasks: NAF, NAF + ImR (TVLG),
+NAF + iLQG-0.5 (TVLG), NAF + ImR + iLQG-0.5 (TVLG), NAF + ImR (ensemble) and NAF + ImR (true model) as the best case,
+at equal budgets of real env samples (the iLQG episodes' steps counted). The runs are benchmarks/acceleration.py's
+(same code, same per-run CSVs, resumable); this script runs them for several envs, aggregates each env's table and
+plot (``learned_models_<env>.{md,csv,json,png}``), and writes ``learned_models.md`` with all tables, the target check
+(ImR with TVLG recovers at least half of the true-model speed-up over plain NAF) and a timing table: one TVLG fit +
+one KL-iLQG step (T = the env's horizon) against one true-model iLQG iteration (MujocoModel, the same T), one thread.
+
+    python benchmarks/learned_models.py --jobs 2
+    python benchmarks/learned_models.py --envs sb3_naf/Peg-v0 --samples 3000 --seeds 0 --variants naf naf_imr_tvlg \
+        --tag smoke --out /tmp/bench
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy (see acceleration.py)
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import acceleration
+from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+
+ENVS = ("sb3_naf/Peg-v0", "sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3FixedTarget-v0")
+VARIANTS = ("naf", "naf_imr_tvlg", "naf_ilqg0.5", "naf_imr_tvlg_ilqg0.5", "naf_imr_ensemble", "naf_imr")
+
+
+def env_tag(tag: str, env_id: str) -> str:
+    return f"{tag}_{env_id.split('/')[-1].split('-')[0]}"
+
+
+def fit_and_step_timing(env_id: str, episodes: int, repeats: int) -> dict[str, Any]:
+    """
+    Seconds of one TVLG fit on ``episodes`` random-action episodes plus one KL-iLQG step from the behaviour's
+    linear-Gaussian fit, against one true-model iLQG iteration (``ILQG.solve(max_iterations=1)`` on MujocoModel from a
+    reset state, forward differences), both over the env's full horizon, one thread; medians of ``repeats``.
+    """
+    import gymnasium as gym
+    import torch as th
+
+    from sb3_naf.control import ILQG, KLConstrainedILQG, fit_linear_gaussian_controller
+    from sb3_naf.dynamics import MujocoModel, TVLGModel
+
+    th.set_num_threads(1)
+    env = gym.make(env_id)
+    horizon = int(env.spec.max_episode_steps)  # type: ignore[union-attr]
+    rng = np.random.default_rng(0)
+    low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
+    obs_dim, act_dim = int(np.prod(env.observation_space.shape)), int(np.prod(env.action_space.shape))
+    observations = np.zeros((episodes, horizon + 1, obs_dim))
+    actions = rng.uniform(low, high, size=(episodes, horizon, act_dim))
+    rewards = np.zeros((episodes, horizon))
+    for i in range(episodes):
+        observations[i, 0] = env.reset(seed=i)[0].reshape(-1)
+        for t in range(horizon):
+            obs, reward, _, _, _ = env.step(actions[i, t].astype(np.float32))
+            observations[i, t + 1], rewards[i, t] = np.asarray(obs).reshape(-1), reward
+    tvlg_s, kl_s = [], []
+    model = TVLGModel.from_env(env)
+    steps = np.arange(horizon)
+
+    def expansion(x: np.ndarray, u: np.ndarray) -> Any:
+        return model.reward_expansion(model.states_from_observations(x, steps), u)
+
+    previous = fit_linear_gaussian_controller(observations, actions, action_low=low, action_high=high)
+    for _ in range(repeats):
+        start = time.perf_counter()
+        model.fit(observations, actions, rewards)
+        tvlg_s.append(time.perf_counter() - start)
+        kl = KLConstrainedILQG(epsilon=1.0)
+        start = time.perf_counter()
+        kl.step(model.F, model.f, model.covariance, expansion, previous, model.x0_mean, model.x0_covariance)
+        kl_s.append(time.perf_counter() - start)
+    true_model = MujocoModel(env, fd_method="forward")
+    env.reset(seed=0)
+    x0 = true_model.get_state(env)
+    ilqg = ILQG(true_model, horizon, max_iterations=1)
+    u0 = np.tile(0.5 * (low + high), (horizon, 1))
+    ilqg_s = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        ilqg.solve(x0, u0, max_iterations=1, compute_gains=False)
+        ilqg_s.append(time.perf_counter() - start)
+    fit, step, true_iteration = float(np.median(tvlg_s)), float(np.median(kl_s)), float(np.median(ilqg_s))
+    return {
+        "env": env_id,
+        "horizon": horizon,
+        "episodes": episodes,
+        "tvlg_fit_s": fit,
+        "kl_step_s": step,
+        "true_ilqg_iteration_s": true_iteration,
+        "ratio": (fit + step) / true_iteration,
+    }
+
+
+def speed_up(record_by_variant: dict[str, dict[str, Any]], variant: str) -> float:
+    """Plain NAF's median episodes to its threshold over ``variant``'s (nan when a seed did not reach it)."""
+    ratio = record_by_variant.get(variant, {}).get("ratio_to_naf_episodes")
+    return float("nan") if ratio is None or not np.isfinite(ratio) or ratio <= 0 else 1.0 / float(ratio)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(ENVS))
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=acceleration.VARIANTS)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--samples", type=int, default=20_000, help="real samples per run (every variant)")
+    parser.add_argument("--rollout-length", type=int, default=10)
+    parser.add_argument("--eval-every", type=int, default=1000)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--timing-episodes", type=int, default=10)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--tag", default="learned_models")
+    parser.add_argument("--out", default=RESULTS_DIR)
+    parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument("--no-timing", action="store_true")
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+    import gymnasium as gym
+
+    import sb3_naf  # noqa: F401  (registers the sb3_naf/ envs)
+
+    run_dir = os.path.join(args.out, f"{args.tag}_runs")
+    os.makedirs(run_dir, exist_ok=True)
+    if not args.aggregate_only:
+        jobs = [(env_id, variant, seed) for env_id in args.envs for variant in args.variants for seed in args.seeds]
+        jobs.sort(key=lambda job: ("imr" not in job[1], "ilqg" not in job[1]))  # the slowest first
+        run_args = argparse.Namespace(
+            rollout_length=args.rollout_length, eval_every=args.eval_every, eval_episodes=args.eval_episodes
+        )
+        paths = [acceleration.run_path(run_dir, env_id, variant, seed) for env_id, variant, seed in jobs]
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
+            futures = [
+                pool.submit(acceleration.run_one, env_id, variant, seed, args.samples, run_args, path)
+                for (env_id, variant, seed), path in zip(jobs, paths, strict=True)
+            ]
+            for future in futures:
+                future.result()
+    sections, summary = [], []
+    for env_id in args.envs:
+        env_args = argparse.Namespace(
+            env=env_id,
+            variants=args.variants,
+            seeds=args.seeds,
+            samples=args.samples,
+            baseline_samples=args.samples,
+            rollout_length=args.rollout_length,
+            threshold=None,
+            eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes,
+            episode_length=gym.spec(env_id).max_episode_steps,
+            jobs=args.jobs,
+            tag=env_tag(args.tag, env_id),
+            out=args.out,
+            note="",
+        )
+        # the per-env tables and plot, from the runs in <tag>_runs (acceleration.aggregate reads <its tag>_runs)
+        acceleration.aggregate(env_args, run_dir, [])
+        with open(os.path.join(args.out, env_args.tag + ".json")) as file:
+            records = {r["variant"]: r for r in json.load(file)["results"]}
+        true_speed_up, tvlg_speed_up = speed_up(records, "naf_imr"), speed_up(records, "naf_imr_tvlg")
+        recovered = (tvlg_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
+        summary.append([env_id, f"{true_speed_up:.2f}", f"{tvlg_speed_up:.2f}", f"{recovered:.2f}"])
+        with open(os.path.join(args.out, env_args.tag + ".md")) as file:
+            table = file.read().split("\n\n")
+        sections.append((env_id, env_args.tag, next((part for part in table if part.startswith("| run")), "")))
+    timing = [] if args.no_timing else [fit_and_step_timing(env_id, args.timing_episodes, 3) for env_id in args.envs]
+    meta = metadata()
+    meta["machine"]["workers"] = args.jobs
+    write_json(
+        os.path.join(args.out, args.tag + ".json"),
+        {"meta": meta, "settings": vars(args), "speed_up": summary, "timing": timing},
+    )
+    with open(os.path.join(args.out, args.tag + ".md"), "w") as file:
+        file.write("# Learned local models (Algorithm 2 without the simulator; the paper's Table 2 form)\n\n")
+        file.write(meta_markdown(meta) + "\n\n")
+        file.write(
+            f"Real samples per run: {args.samples}, every real step counted (the iLQG episodes' included). ImR: "
+            f"l = {args.rollout_length}, Algorithm 2's schedule (1 real + {args.rollout_length} imagined minibatch "
+            "updates per real step). TVLG: refitted every 5 real episodes on the last 10 (global NIW prior, quadratic "
+            "reward fit), one KL-iLQG step per refit; iLQG-0.5: one episode of the linear-Gaussian controller per NAF "
+            "episode. Evaluation: the greedy NAF policy every "
+            f"{args.eval_every} real samples on {args.eval_episodes} episodes. Columns as in acceleration.md.\n\n"
+        )
+        file.write("Speed-up over plain NAF in real episodes to plain NAF's threshold (median over seeds; nan: a seed ")
+        file.write("did not reach it), and the share of the true-model speed-up that TVLG imagination recovers ")
+        file.write("(target: >= 0.5 on at least two of the three tasks):\n\n")
+        file.write(markdown_table(["env", "ImR (true)", "ImR (TVLG)", "recovered"], summary) + "\n\n")
+        for env_id, tag, table in sections:
+            file.write(f"## {env_id}\n\n{table}\n\n![]({tag}.png)\n\n")
+        if timing:
+            file.write("One TVLG fit + one KL-iLQG step against one true-model iLQG iteration (one thread, medians of 3):\n\n")
+            rows = [
+                [
+                    t["env"],
+                    t["horizon"],
+                    t["episodes"],
+                    f"{1000 * t['tvlg_fit_s']:.1f}",
+                    f"{1000 * t['kl_step_s']:.1f}",
+                    f"{1000 * t['true_ilqg_iteration_s']:.1f}",
+                    f"{t['ratio']:.2f}",
+                ]
+                for t in timing
+            ]
+            header = ["env", "T", "episodes", "TVLG fit ms", "KL-iLQG step ms", "true-model iLQG iteration ms", "ratio"]
+            file.write(markdown_table(header, rows) + "\n")
+        if args.note:
+            file.write(f"\n{args.note}\n")
+    print(markdown_table(["env", "ImR (true)", "ImR (TVLG)", "recovered"], summary))
+
+
+if __name__ == "__main__":
+    main()
