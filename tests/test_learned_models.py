@@ -179,3 +179,38 @@ def test_bad_set_ups_fail_with_clear_errors() -> None:
     callback = LearnedILQGCallback(env_factory=lambda: LinearQuadraticEnv(**kwargs))
     with pytest.raises(ValueError, match="time limit"):
         no_limit.learn(10, callback=callback)
+
+
+def test_mpc_plans_on_a_fitted_tvlg_model_from_observations_and_time_steps() -> None:
+    """MPCController on a TVLGModel (state [x, t], the step index from the TimeLimit) controls the real env."""
+    from sb3_naf.control import MPCController
+
+    env = gym.make(LINEAR_QUADRATIC_ID)
+    q, r = env.unwrapped.q, env.unwrapped.r
+
+    def reward_fn(x, u, next_x):
+        return -(np.einsum("bi,ij,bj->b", x, q, x) + np.einsum("bi,ij,bj->b", u, r, u))
+
+    rng = np.random.default_rng(0)
+    obs = np.zeros((20, 21, 2))
+    actions = rng.uniform(-1, 1, (20, 20, 1))
+    for i in range(20):
+        obs[i, 0] = env.reset(seed=i)[0]
+        for t in range(20):
+            obs[i, t + 1] = env.step(actions[i, t].astype(np.float32))[0]
+    model = TVLGModel.from_env(env, reward_fn=reward_fn).fit(obs, actions)
+    mpc = MPCController(model, env, horizon=10, iterations=2)
+
+    def episode_return(policy) -> float:
+        x, _ = env.reset(seed=100)
+        total, done, start = 0.0, False, True
+        while not done:
+            action = policy(x, start)
+            x, reward, terminated, truncated, _ = env.step(action)
+            total, done, start = total + reward, terminated or truncated, False
+        return total
+
+    planned = episode_return(lambda x, start: mpc.predict(x, episode_start=np.array([start]))[0])
+    idle = episode_return(lambda x, start: np.zeros(1, dtype=np.float32))
+    assert mpc.n_steps == 20 and mpc.n_failures == 0
+    assert planned > idle + 0.5 * abs(idle), (planned, idle)

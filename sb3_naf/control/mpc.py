@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_naf.common.env_util import ActionUnits
 from sb3_naf.common.utils import in_process_envs
 from sb3_naf.control.ilqg import ILQG, ILQGResult
-from sb3_naf.dynamics.mujoco_model import MujocoModel
+from sb3_naf.dynamics.base import DynamicsModel
 
 
 def _envs(env: gym.Env | VecEnv) -> list[gym.Env]:
@@ -28,7 +28,9 @@ class MPCController:
     Receding-horizon iLQG, usable like an SB3 policy: ``predict(obs, state, episode_start)`` returns actions in
     the env's units, so ``evaluate_policy(mpc, env)`` works.
 
-    :param model: a dynamics model that can read an env's state (``model.get_state(env)``), e.g. ``MujocoModel``
+    :param model: a dynamics model that can read an env's state (``model.get_state(env)``), e.g. ``MujocoModel``,
+        or a model on observations with ``states_from_observations`` (``TVLGModel``: it plans from the observation
+        passed to ``predict`` and the episode's step index, read from the env's ``TimeLimit``)
     :param env: the env (or DummyVecEnv) being controlled: its simulator state is read at every ``predict``, and
         ``predict`` returns actions in its (wrapped) action units. Action wrappers other than ``RescaleAction`` and
         ``ClipAction`` cannot be inverted and are refused (ValueError)
@@ -46,7 +48,7 @@ class MPCController:
 
     def __init__(
         self,
-        model: MujocoModel,
+        model: DynamicsModel,
         env: gym.Env | VecEnv,
         horizon: int = 20,
         iterations: int = 1,
@@ -67,11 +69,16 @@ class MPCController:
         self.last_noise_std = np.zeros(model.action_dim)
         self.model = model
         envs = _envs(env)
+        #: a model on observations (``TVLGModel``: state [x, t]) plans from the observation and the step index of each
+        #: env's episode, in the (wrapped) env's own action units; a simulator model from the simulator state
+        self.observation_model = callable(getattr(model, "states_from_observations", None))
+        #: the envs as given (their TimeLimit counts the step index for an observation model)
+        self.wrapped_envs = envs
         #: the unwrapped envs whose simulator state is read at every ``predict``
         self.envs = [e.unwrapped for e in envs]
         #: per env: simulator action units (what iLQG plans in) -> the units of the env's own (wrapped) action
-        #: space, which ``predict`` returns (e.g. through a ``RescaleAction``)
-        self.action_units = [ActionUnits(e, "MPCController") for e in envs]
+        #: space, which ``predict`` returns (e.g. through a ``RescaleAction``); identity for an observation model
+        self.action_units = [(lambda u: u) if self.observation_model else ActionUnits(e, "MPCController") for e in envs]
         self.horizon = int(horizon)
         self.iterations = int(iterations)
         self.ilqg = ILQG(model, self.horizon, max_iterations=self.iterations, **(ilqg_kwargs or {}))
@@ -168,8 +175,14 @@ class MPCController:
         if n != len(self.envs):
             raise ValueError(f"{n} observations for {len(self.envs)} envs")
         actions = np.empty((n, self.model.action_dim), dtype=np.float32)
+        rows = obs.reshape(n, -1)
         for i, env in enumerate(self.envs):
             if episode_start is not None and episode_start[i]:
                 self.reset(i)
-            actions[i] = self.action_units[i](self.act(self.model.get_state(env), i, deterministic=deterministic))
+            if self.observation_model:  # [x, t]: the observation and its step index in the episode (the TimeLimit's)
+                t = int(self.wrapped_envs[i].get_wrapper_attr("_elapsed_steps"))
+                x = self.model.states_from_observations(rows[i : i + 1], np.array([t]))[0]  # type: ignore[attr-defined]
+            else:
+                x = self.model.get_state(env)  # type: ignore[attr-defined]
+            actions[i] = self.action_units[i](self.act(x, i, deterministic=deterministic))
         return (actions if batched else actions[0]), None
