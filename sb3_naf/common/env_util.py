@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import ClipAction, RescaleAction, TransformAction, TransformObservation, TransformReward
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
 #: VecEnv wrappers that leave what SB3 stores unchanged (VecNormalize: SB3 stores the original observations and
 #: rewards; VecMonitor: statistics only). Any other changes the stored data in a way a private env cannot repeat.
@@ -198,3 +198,25 @@ class WrapperTransforms:
         for wrapper in self._rewards:
             value = wrapper.reward(value)
         return float(value)
+
+
+def registered_spec(env: gym.Env | VecEnv) -> tuple[Any, bool]:
+    """
+    The registered spec of a Gymnasium env, or of a VecEnv's first env, and whether wrappers change its observation
+    space (then rules written for the registered env's observations do not apply). For a ``SubprocVecEnv`` the
+    wrappers cannot be seen from here and count as not changing it.
+
+    :param env: a Gymnasium env or an SB3 VecEnv (possibly wrapped)
+    :return: (the ``EnvSpec`` or None, observation space changed by wrappers)
+    """
+    single: gym.Env | None = env if isinstance(env, gym.Env) else None
+    if isinstance(env, VecEnv):
+        base = env
+        while isinstance(base, VecEnvWrapper):
+            base = base.venv
+        if isinstance(base, DummyVecEnv):
+            single = base.envs[0]
+    if single is not None:
+        return single.spec, single.observation_space != single.unwrapped.observation_space
+    assert isinstance(env, VecEnv)
+    return env.get_attr("spec", indices=[0])[0], False

@@ -232,6 +232,30 @@ class DynamicsModel(ABC):
         return 0.0, np.zeros(n), np.zeros((n, n))
 
 
+def as_batch(states: np.ndarray, actions: np.ndarray, state_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """
+    A model's batched inputs as float64 arrays, one row per transition (a single row may come without its batch axis).
+
+    :param states: (B, state_dim) or (state_dim,)
+    :param actions: (B, action_dim) or (action_dim,)
+    :return: states (B, state_dim), actions (B, action_dim)
+    :raises ValueError: for any other shapes
+    """
+    states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+    actions = np.atleast_2d(np.asarray(actions, dtype=np.float64))
+    if (
+        states.ndim != 2
+        or actions.ndim != 2
+        or states.shape[1] != state_dim
+        or actions.shape[1] != action_dim
+        or len(states) != len(actions)
+    ):
+        raise ValueError(
+            f"Expected states (B, {state_dim}) and actions (B, {action_dim}), got {states.shape} and {actions.shape}"
+        )
+    return states, actions
+
+
 #: (states (B, state_dim), rollout indices (B,), actions (B, action_dim)) -> (next observations, StepResult with next
 #: states, rewards and terminations): one batched step of the rollouts still running
 RolloutStep = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, StepResult]]

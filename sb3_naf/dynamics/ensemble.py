@@ -24,12 +24,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.utils import get_device
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.func import functional_call, grad, jacrev
 from torch.nn import functional as F
 
-from sb3_naf.dynamics.base import DynamicsModel, RewardExpansion, StepResult
+from sb3_naf.common.env_util import registered_spec
+from sb3_naf.dynamics.base import DynamicsModel, RewardExpansion, StepResult, as_batch
 from sb3_naf.dynamics.rewards import TerminationFn, never_terminates
 
 #: Version of the dict written by :meth:`EnsembleModel.save`.
@@ -370,20 +371,7 @@ class EnsembleModel(DynamicsModel):
         :param env: a Gymnasium env or an SB3 VecEnv
         :param kwargs: the constructor's other arguments
         """
-        single: gym.Env | None = env if isinstance(env, gym.Env) else None
-        if isinstance(env, VecEnv):
-            base = env
-            while isinstance(base, VecEnvWrapper):
-                base = base.venv
-            if isinstance(base, DummyVecEnv):
-                single = base.envs[0]
-        if single is not None:
-            spec = single.spec
-            wrapped = single.observation_space != single.unwrapped.observation_space
-        else:
-            assert isinstance(env, VecEnv)
-            spec = env.get_attr("spec", indices=[0])[0]
-            wrapped = False
+        spec, wrapped = registered_spec(env)
         if spec is not None and "termination_fn" not in kwargs:
             if wrapped:
                 raise ValueError(
@@ -408,20 +396,7 @@ class EnsembleModel(DynamicsModel):
     # -----------------------------------------------------------------------------------------------------------------
     # Data
     def _check(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
-        actions = np.atleast_2d(np.asarray(actions, dtype=np.float64))
-        if (
-            states.ndim != 2
-            or actions.ndim != 2
-            or states.shape[1] != self.state_dim
-            or actions.shape[1] != self.action_dim
-            or len(states) != len(actions)
-        ):
-            raise ValueError(
-                f"Expected states (B, {self.state_dim}) and actions (B, {self.action_dim}), got {states.shape} and "
-                f"{actions.shape}"
-            )
-        return states, actions
+        return as_batch(states, actions, self.state_dim, self.action_dim)
 
     def _inputs(self, states: th.Tensor, actions: th.Tensor, dtype: th.dtype = th.float32) -> th.Tensor:
         """

@@ -24,8 +24,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_naf.common.env_util import registered_spec
 from sb3_naf.common.trajectories import TrajectoryStore
 from sb3_naf.dynamics.base import (
     DynamicsModel,
@@ -34,6 +35,7 @@ from sb3_naf.dynamics.base import (
     RewardExpansion,
     RolloutPolicy,
     StepResult,
+    as_batch,
 )
 from sb3_naf.dynamics.ensemble import TERMINATION_KWARGS, observation_termination_fn
 
@@ -476,19 +478,7 @@ class TVLGModel(DynamicsModel):
         if "termination_fn" not in kwargs and "env_id" not in kwargs:
             # As EnsembleModel.from_env: the spec of a gym.Env or of the first env of a (wrapped) DummyVecEnv, else
             # of the VecEnv's first env (whose observation wrappers cannot be seen from here).
-            single: gym.Env | None = env if isinstance(env, gym.Env) else None
-            if isinstance(env, VecEnv):
-                base = env
-                while isinstance(base, VecEnvWrapper):
-                    base = base.venv
-                if isinstance(base, DummyVecEnv):
-                    single = base.envs[0]
-            if single is not None:
-                spec = single.spec
-                wrapped = single.observation_space != single.unwrapped.observation_space
-            else:
-                spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else None
-                wrapped = False
+            spec, wrapped = registered_spec(env)
             if spec is not None and not wrapped and observation_termination_fn(spec.id, dict(spec.kwargs)) is not None:
                 kwargs["env_id"] = spec.id
                 kwargs["env_kwargs"] = dict(spec.kwargs)
@@ -731,19 +721,7 @@ class TVLGModel(DynamicsModel):
         :return: observations (B, dx), clipped actions (B, du), time indices (B,) and their fitted steps (B,) in [0, T-1]
         """
         self._require_fitted()
-        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
-        actions = np.atleast_2d(np.asarray(actions, dtype=np.float64))
-        if (
-            states.ndim != 2
-            or actions.ndim != 2
-            or states.shape[1] != self.state_dim
-            or actions.shape[1] != self.action_dim
-            or len(states) != len(actions)
-        ):
-            raise ValueError(
-                f"Expected states (B, obs_dim + 1) = (B, {self.state_dim}) and actions (B, {self.action_dim}), got "
-                f"{states.shape} and {actions.shape}"
-            )
+        states, actions = as_batch(states, actions, self.state_dim, self.action_dim)  # states [x, t]: obs_dim + 1
         time = self._time_indices(states[:, -1])
         return states[:, :-1], np.clip(actions, self.action_low, self.action_high), time, np.minimum(time, self.horizon - 1)
 
