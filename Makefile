@@ -7,7 +7,7 @@ PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.sb3_naf-installed
 # CPU wheel of PyTorch first (an unpinned `torch` would pull a multi-GB CUDA build), then the package.
 TORCH_SPEC ?= torch==2.13.0
-EXTRAS ?= tests,robotics,plots
+EXTRAS ?= tests,robotics,plots,zoo
 # e.g. make demo DEMO_ARGS="--timesteps 5000"
 DEMO_ARGS ?=
 export MUJOCO_GL ?= egl

@@ -1,5 +1,5 @@
-# NAF hyperparameters (rl-zoo format, `python -m rl_zoo3.train --algo naf -conf zoo_configs/naf.yml` once the zoo
-# entry point exists; benchmarks/learning.py reads this file directly).
+# NAF hyperparameters (rl-zoo format): `python -m sb3_naf.train --algo naf --env <id>` reads this file by default;
+# benchmarks/learning.py and benchmarks/acceleration.py read it directly.
 # One gradient step per env step, the same work per step as SB3's DDPG/TD3/SAC defaults in the benchmarks
 # (the paper used I = 5 for NAF and DDPG alike; NAF's own default is 5).
 # Separate V / mu / L towers of 2 x 200 ReLU (NAF's default net_arch): on Reacher-v5 the shared 2 x 200 trunk

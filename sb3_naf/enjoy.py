@@ -1,0 +1,32 @@
+"""
+rl-zoo3's script that runs a trained agent, with NAF: ``python -m sb3_naf.enjoy --algo naf --env Pendulum-v1 -f logs``
+(console script ``sb3-naf-enjoy``).
+
+Every rl-zoo3 flag works as in ``python -m rl_zoo3.enjoy``; ``--algo naf`` is known and the ``sb3_naf/`` envs are
+registered. The run's saved config (``<run>/<env>/config.yml``, ``args.yml``) is read, as rl-zoo3 does.
+"""
+
+from sb3_naf.zoo import command_line, register
+
+
+def main(argv: list[str] | None = None) -> None:
+    """
+    Run a trained agent as rl-zoo3 does.
+
+    :param argv: rl-zoo3 enjoy arguments (``None``: ``sys.argv[1:]``)
+    """
+    register()
+    try:
+        from rl_zoo3.enjoy import enjoy
+    except ModuleNotFoundError as error:  # rl-zoo3's enjoy imports its Hugging Face hub helpers (requests, ...)
+        package = (error.name or "").split(".")[0]
+        raise ModuleNotFoundError(
+            f"rl-zoo3's enjoy needs {package!r}: pip install 'sb3_naf[zoo]' (or pip install {package})", name=error.name
+        ) from error
+
+    with command_line("sb3_naf.enjoy", argv):
+        enjoy()
+
+
+if __name__ == "__main__":
+    main()
