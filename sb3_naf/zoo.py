@@ -41,8 +41,10 @@ from typing import Any
 import numpy as np
 import yaml
 from gymnasium import spaces
+from rl_zoo3 import hyperparams_opt as zoo_hyperparams_opt
 from rl_zoo3 import utils as zoo_utils
 from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_naf import NAF
@@ -503,6 +505,76 @@ _HOOKS: dict[str, Callable[[Callable[..., Any]], Callable[..., Any]]] = {
 }
 
 
+# ---------------------------------------------------------------------------------------------------------------------
+# Optuna (``--optimize``): what the paper calls sensitive, and more
+
+#: ``net_arch`` choices of the NAF sampler: separate V / mu / L towers (NAF's default) or one shared trunk
+NAF_NET_ARCHS: dict[str, Any] = {
+    "towers_small": {"v": [64, 64], "mu": [64, 64], "l": [64, 64]},
+    "towers": {"v": [200, 200], "mu": [200, 200], "l": [200, 200]},
+    "trunk_small": [64, 64],
+    "trunk": [200, 200],
+}
+
+
+def convert_naf_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Optuna's raw NAF parameters (``study.trials[i].params``) -> rl-zoo3 hyperparameters, for ``--trial-id``: the noise
+    stays as ``noise_type`` / ``noise_std`` keys (rl-zoo3's preprocessing, with ``precision-ou`` from this module,
+    builds it), ``batch_size_pow`` becomes ``batch_size``, ``net_arch`` and ``batch_norm`` go to ``policy_kwargs``.
+
+    :param sampled_params: the parameters :func:`sample_naf_params` suggested
+    :return: hyperparameters as in a YAML entry
+    """
+    hyperparams = dict(sampled_params)
+    if "batch_size_pow" in hyperparams:
+        hyperparams["batch_size"] = 2 ** int(hyperparams.pop("batch_size_pow"))
+    policy_kwargs = dict(hyperparams.get("policy_kwargs") or {})
+    if "net_arch" in hyperparams:
+        policy_kwargs["net_arch"] = NAF_NET_ARCHS[hyperparams.pop("net_arch")]
+    if "batch_norm" in hyperparams:
+        policy_kwargs["batch_norm"] = bool(hyperparams.pop("batch_norm"))
+    if policy_kwargs:
+        hyperparams["policy_kwargs"] = policy_kwargs
+    return hyperparams
+
+
+def sample_naf_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    """
+    rl-zoo3 sampler of NAF hyperparameters for ``--optimize``: the paper's sensitive ones (learning rate, exploration
+    size and type including NAF-P, batch normalisation; appendix, Sec. 6.1) plus towers vs trunk, gradient steps per
+    env step (the paper's I), the target rate tau, the batch size and ``mu_penalty_coef``. The model-based callbacks'
+    knobs are not sampled here (rl-zoo3's objective takes its callbacks from the YAML file, fixed over the study):
+    tune them with a ``-params`` grid or several studies.
+
+    :param trial: the Optuna trial
+    :param n_actions: action dimension (for the noise)
+    :param n_envs: number of envs (unused: NAF's update schedule is per env step)
+    :param additional_args: rl-zoo3's extra arguments (HER: unused)
+    :return: constructor arguments, the action noise built
+    """
+    params = {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-2, log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 8),
+        "gradient_steps": trial.suggest_int("gradient_steps", 1, 5),
+        "tau": trial.suggest_float("tau", 1e-3, 5e-2, log=True),
+        "mu_penalty_coef": trial.suggest_categorical("mu_penalty_coef", [0.0, 0.01, 0.1, 1.0]),
+        "noise_type": trial.suggest_categorical("noise_type", ["normal", "ornstein-uhlenbeck", PRECISION_OU]),
+        "noise_std": trial.suggest_float("noise_std", 0.05, 0.5),
+        "net_arch": trial.suggest_categorical("net_arch", list(NAF_NET_ARCHS)),
+        "batch_norm": trial.suggest_categorical("batch_norm", [False, True]),
+    }
+    hyperparams = convert_naf_params(params)
+    noise_type, noise_std = hyperparams.pop("noise_type"), float(hyperparams.pop("noise_std"))
+    if noise_type == PRECISION_OU:
+        hyperparams["action_noise"] = PrecisionOUNoise(n_actions, sigma=noise_std)
+    elif noise_type == "ornstein-uhlenbeck":
+        hyperparams["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    else:
+        hyperparams["action_noise"] = NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
+    return hyperparams
+
+
 def register() -> None:
     """
     Make rl-zoo3 know NAF and sb3_naf's hyperparameter keys (idempotent): ``rl_zoo3.utils.ALGOS["naf"] = NAF``
@@ -511,6 +583,9 @@ def register() -> None:
     sb3_naf also registers its ``sb3_naf/`` envs.
     """
     zoo_utils.ALGOS[ALGO_NAME] = NAF
+    # --optimize and --trial-id (the dicts exp_manager imported by name: the same objects)
+    zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_naf_params
+    zoo_hyperparams_opt.HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_naf_params
     for name, hook in _HOOKS.items():
         method = ExperimentManager.__dict__[name]
         if not getattr(method, _HOOK_ATTR, False):

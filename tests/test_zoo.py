@@ -436,3 +436,56 @@ def test_rl_zoo3_configs_pass_the_key_check() -> None:
             zoo.check_hyperparameters(keys_only, algo, env_id, str(path))
             checked += 1
     assert checked > 200
+
+
+# --- Optuna: --optimize, --storage shared by several workers, --trial-id ---------------------------------------------
+
+
+def optimize_command(tmp_path: Path, storage: Path, n_trials: int) -> list[str]:
+    return [
+        "--algo", "naf", "--env", "Pendulum-v1", "-n", "200", "-optimize", "--n-trials", str(n_trials), "--n-jobs", "1",
+        "--sampler", "random", "--pruner", "none", "--eval-episodes", "1", "-f", str(tmp_path / "logs"),
+        "--storage", str(storage), "--study-name", "naf-study", "--seed", "0",
+    ]  # fmt: skip
+
+
+def test_optimize_runs_two_trials_and_a_stored_trial_trains(tmp_path: Path) -> None:
+    import optuna
+
+    storage = tmp_path / "study.log"
+    train(optimize_command(tmp_path, storage, 2))
+    study = optuna.load_study(
+        study_name="naf-study",
+        storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage))),
+    )
+    trials = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(trials) == 2
+    assert {"learning_rate", "noise_type", "net_arch", "batch_norm", "gradient_steps", "mu_penalty_coef"} <= set(
+        trials[0].params
+    )
+    # --trial-id: training from a stored trial uses its hyperparameters (converted back: batch_size, policy_kwargs)
+    train(["--algo", "naf", "--env", "Pendulum-v1", "-n", "200", "-f", str(tmp_path / "train"), "--storage", str(storage),
+           "--study-name", "naf-study", "--trial-id", "1", "--seed", "0"])  # fmt: skip
+    model = NAF.load(saved_files(tmp_path / "train", "Pendulum-v1")["model"])
+    params = study.trials[1].params
+    assert model.lr_schedule(1.0) == pytest.approx(params["learning_rate"])
+    assert model.batch_size == 2 ** params["batch_size_pow"] and model.gradient_steps == params["gradient_steps"]
+    assert model.policy.naf_net.batch_norm == params["batch_norm"]
+
+
+def test_two_worker_processes_share_one_study(tmp_path: Path) -> None:
+    """Two processes on one --storage (a journal file) complete one study: how tuning scales past one machine."""
+    import optuna
+
+    storage = tmp_path / "shared.log"
+    command = [sys.executable, "-m", "sb3_naf.train", *optimize_command(tmp_path, storage, 1)]
+    workers = [
+        subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for _ in range(2)
+    ]
+    outputs = [worker.communicate(timeout=300)[0] for worker in workers]
+    assert all(worker.returncode == 0 for worker in workers), outputs
+    study = optuna.load_study(
+        study_name="naf-study",
+        storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage))),
+    )
+    assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 2
