@@ -580,9 +580,15 @@ def register() -> None:
     Make rl-zoo3 know NAF and sb3_naf's hyperparameter keys (idempotent): ``rl_zoo3.utils.ALGOS["naf"] = NAF``
     (the dict rl-zoo3's train, enjoy and record_video scripts check ``--algo`` against), and ``ExperimentManager``'s
     hyperparameter reading, preprocessing and action noise wrapped once for the keys of this module. Importing
-    sb3_naf also registers its ``sb3_naf/`` envs.
+    sb3_naf also registers its ``sb3_naf/`` envs; gymnasium-robotics' envs are registered too when it is installed.
     """
     zoo_utils.ALGOS[ALGO_NAME] = NAF
+    # gymnasium-robotics' envs (FetchReach-v4 in the packaged file) resolve without --gym-packages when installed
+    with contextlib.suppress(ImportError):
+        import gymnasium as gym
+        import gymnasium_robotics
+
+        gym.register_envs(gymnasium_robotics)
     # --optimize and --trial-id (the dicts exp_manager imported by name: the same objects)
     zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_naf_params
     zoo_hyperparams_opt.HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_naf_params

@@ -489,3 +489,13 @@ def test_two_worker_processes_share_one_study(tmp_path: Path) -> None:
         storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage))),
     )
     assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 2
+
+
+@pytest.mark.parametrize("algo", ["td3", "ddpg", "sac"])
+def test_the_baselines_files_pass_the_checks(algo: str) -> None:
+    """The comparison files beside naf.yml (benchmarks: NAF vs DDPG / TD3 / SAC) are valid rl-zoo3 entries."""
+    path = Path(zoo.default_config_path()).with_name(f"{algo}.yml")
+    entries = yaml.safe_load(path.read_text())
+    assert {"Pendulum-v1", "Reacher-v5", "sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3-v0", "sb3_naf/Peg-v0"} <= set(entries)
+    for env_id, entry in entries.items():
+        zoo.check_hyperparameters(entry, algo, env_id, str(path))

@@ -14,6 +14,17 @@ NAF_N_TIMESTEPS: dict[str, int] = {
     "sb3_naf/Peg-v0": 20_000,
     "sb3_naf/CartpoleSwingup-v0": 20_000,
     "sb3_naf/Reacher3FixedTarget-v0": 20_000,
+    "InvertedPendulum-v5": 100_000,
+    "HalfCheetah-v5": 1_000_000,
+    "Swimmer-v5": 1_000_000,
+    "Walker2d-v5": 1_000_000,
+    "Ant-v5": 1_000_000,
+    "sb3_naf/Reacher3-v0": 200_000,
+    "sb3_naf/Gripper-v0": 200_000,
+    "sb3_naf/GripperM-v0": 200_000,
+    "sb3_naf/Swimmer6-v0": 300_000,
+    "sb3_naf/AntTarget-v0": 1_000_000,
+    "FetchReach-v4": 20_000,
 }
 
 #: ``NAF.learn()``'s budget for an env without an entry in :data:`NAF_N_TIMESTEPS` [sb3_naf: 100k env steps]:

@@ -57,3 +57,97 @@ sb3_naf/Reacher3FixedTarget-v0:
   noise_type: 'normal'
   noise_std: 0.3
   policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+# Untuned entries (the Reacher-v5 settings above; budgets: rl-zoo's 1M for the locomotion tasks, the paper-scale
+# horizon x a few thousand episodes for the sb3_naf/ domains): every env the benchmarks name has a file entry, so a
+# run is reproducible from the repo. Tune before quoting numbers from them.
+
+InvertedPendulum-v5:
+  n_timesteps: 100000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+HalfCheetah-v5:
+  n_timesteps: 1000000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+Swimmer-v5:
+  n_timesteps: 1000000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+Walker2d-v5:
+  n_timesteps: 1000000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+Ant-v5:
+  n_timesteps: 1000000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/Reacher3-v0:
+  n_timesteps: 200000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/Gripper-v0:
+  n_timesteps: 200000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/GripperM-v0:
+  n_timesteps: 200000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/Swimmer6-v0:
+  n_timesteps: 300000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+sb3_naf/AntTarget-v0:
+  n_timesteps: 1000000
+  policy: 'MlpPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+
+FetchReach-v4:
+  n_timesteps: 20000
+  policy: 'MultiInputPolicy'
+  gradient_steps: 1
+  noise_type: 'normal'
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=dict(v=[200, 200], mu=[200, 200], l=[200, 200]))"
+  replay_buffer_class: HerReplayBuffer
+  replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"

@@ -11,3 +11,28 @@ Reacher-v5:
   policy: 'MlpPolicy'
   noise_type: 'normal'
   noise_std: 0.1
+
+# The paper's Table 1 domains (benchmarks, NAF vs DDPG / TD3 / SAC): the same SB3 defaults, NAF's budgets.
+sb3_naf/CartpoleSwingup-v0:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  noise_type: 'normal'
+  noise_std: 0.1
+
+sb3_naf/Reacher3-v0:
+  n_timesteps: 200000
+  policy: 'MlpPolicy'
+  noise_type: 'normal'
+  noise_std: 0.1
+
+sb3_naf/Peg-v0:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  noise_type: 'normal'
+  noise_std: 0.1
+
+sb3_naf/Canada2d-v0:
+  n_timesteps: 100000
+  policy: 'MlpPolicy'
+  noise_type: 'normal'
+  noise_std: 0.1
