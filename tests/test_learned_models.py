@@ -214,3 +214,28 @@ def test_mpc_plans_on_a_fitted_tvlg_model_from_observations_and_time_steps() -> 
     idle = episode_return(lambda x, start: np.zeros(1, dtype=np.float32))
     assert mpc.n_steps == 20 and mpc.n_failures == 0
     assert planned > idle + 0.5 * abs(idle), (planned, idle)
+
+
+@pytest.mark.parametrize(
+    "env_id", ["sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3-v0", "sb3_naf/Reacher3FixedTarget-v0"]
+)
+def test_the_tvlg_model_of_a_domain_gets_its_exact_observation_reward(env_id: str, tmp_path) -> None:
+    env = gym.make(env_id, cart_cost_weight=0.05) if "Cartpole" in env_id else gym.make(env_id)
+    model = TVLGModel.from_env(env)
+    assert model.reward_fn is not None and model.reward_env is not None
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    rows = []
+    for _ in range(60):
+        action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        rows.append((obs, action, next_obs, reward))
+        obs = next_obs
+    x, u, x_next, r = (np.array(column, dtype=np.float64) for column in zip(*rows, strict=True))
+    np.testing.assert_allclose(model.reward_fn(x, u, x_next), r, rtol=0, atol=1e-10)
+    # saved and loaded, the built-in reward is rebuilt (with the env's kwargs: here a non-default weight)
+    model.fit(np.stack([np.concatenate([x[:1], x_next])] * 3), np.stack([u] * 3))
+    model.save(tmp_path / "tvlg.npz")
+    loaded = TVLGModel.load(tmp_path / "tvlg.npz")
+    np.testing.assert_array_equal(loaded.reward_fn(x, u, x_next), model.reward_fn(x, u, x_next))
+    assert TVLGModel.from_env(gym.make("sb3_naf/Peg-v0")).reward_fn is None  # Peg's alignment term: a reward fit

@@ -124,3 +124,54 @@ def state_reward_functions(env: MujocoEnv) -> tuple[StateRewardFn | None, Termin
         return forward_reward, never_terminates
 
     return None, never_terminates
+
+
+#: (obs (B, dx), actions (B, du), next_obs (B, dx)) -> (B,): a reward as a function of observations
+ObservationRewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+def observation_reward_fn(env_id: str, env_kwargs: dict | None = None) -> ObservationRewardFn | None:
+    """
+    The reward of a registered env as a function of its (unwrapped) observations and actions, for the envs whose
+    observation determines it exactly (learned observation models, :class:`~sb3_naf.dynamics.TVLGModel`, then
+    need no reward fit): ``sb3_naf/CartpoleSwingup-v0`` (the next observation holds the cart position and the pole's
+    cos) and ``sb3_naf/Reacher3-v0`` / ``sb3_naf/Reacher3FixedTarget-v0`` (it holds fingertip - target). The cost
+    weights are read from an env made with ``env_kwargs``. Others (Peg's alignment and success terms, Gymnasium's
+    envs) return None.
+
+    :param env_id: the registered id
+    :param env_kwargs: its ``spec.kwargs``
+    :return: the reward function, or None
+    """
+    import gymnasium as gym
+
+    from sb3_naf.envs.cartpole_swingup import CartpoleSwingupEnv
+    from sb3_naf.envs.reacher3 import Reacher3Env
+
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error:
+        return None
+    entry = spec.entry_point if isinstance(spec.entry_point, str) else ""
+    if not entry.startswith("sb3_naf.envs."):
+        return None
+    env = gym.make(env_id, **(env_kwargs or {})).unwrapped
+    env.close()
+    if isinstance(env, CartpoleSwingupEnv):
+        cart, ctrl = float(env.cart_cost_weight), float(env.ctrl_cost_weight)
+
+        def cartpole(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+            # observation [x, cos theta, sin theta, x_dot, theta_dot]; CartpoleSwingupEnv.reward_terms on the next state
+            x, cos_theta = next_observations[:, 0], next_observations[:, 1]
+            return 0.5 * (1.0 + cos_theta) - cart * np.square(x) - ctrl * np.sum(np.square(actions), axis=1)
+
+        return cartpole
+    if isinstance(env, Reacher3Env):
+        ctrl = float(env.ctrl_cost_weight)
+
+        def reacher3(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+            # observation [..., target (2), fingertip - target (2)]; Reacher3Env.reward_terms on the next state
+            return -np.linalg.norm(next_observations[:, 11:13], axis=1) - ctrl * np.sum(np.square(actions), axis=1)
+
+        return reacher3
+    return None

@@ -38,6 +38,7 @@ from sb3_naf.dynamics.base import (
     as_batch,
 )
 from sb3_naf.dynamics.ensemble import TERMINATION_KWARGS, observation_termination_fn
+from sb3_naf.dynamics.rewards import observation_reward_fn
 
 #: Version of the file written by :meth:`TVLGModel.save`.
 SAVE_FORMAT = 1
@@ -48,6 +49,17 @@ ObservationRewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 ObservationTerminationFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 PRIORS = ("global", "gmm", None)
+
+
+def _jsonable(value: Any) -> Any:
+    """Tuples and numpy values as JSON types (env kwargs saved with a model)."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 def no_terminations(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
@@ -310,7 +322,9 @@ class TVLGModel(DynamicsModel):
     pooled Gaussian, :attr:`global_F`, :attr:`global_f`, :attr:`global_covariance`). Each fit replaces the previous
     one entirely; the model keeps only the fitted arrays (T x d^2), never the data.
 
-    **Rewards.** ``reward_fn(obs, actions, next_obs) -> (B,)`` when given; else, when :meth:`fit` gets rewards, a
+    **Rewards.** ``reward_fn(obs, actions, next_obs) -> (B,)`` when given (:meth:`from_env` gives the env's own
+    reward on observations where the observation determines it, :func:`~sb3_naf.dynamics.rewards.observation_reward_fn`:
+    CartpoleSwingup and Reacher3); else, when :meth:`fit` gets rewards, a
     global quadratic model r(x, u) ~ c + g^T z + 1/2 z^T H z, z = [x; u], by ridge least squares over all valid
     transitions (:func:`fit_quadratic_reward`, RMSE in :attr:`reward_fit_rmse`); it ignores x_{t+1}. Without either,
     the model is dynamics-only: :meth:`transition` and :meth:`linearize` work, the methods that need rewards raise.
@@ -393,6 +407,8 @@ class TVLGModel(DynamicsModel):
         self.imagination_noise = bool(imagination_noise)
         self.gmm_components = int(gmm_components)
         self.reward_fn = reward_fn
+        #: set by :meth:`from_env` when ``reward_fn`` is the env's built-in observation reward (rebuilt by :meth:`load`)
+        self.reward_env: dict[str, Any] | None = None
         self.custom_termination = termination_fn is not None
         self.env_id = env_id
         self.env_kwargs = (
@@ -487,13 +503,24 @@ class TVLGModel(DynamicsModel):
                     f"No termination rule on observations is known for {getattr(spec, 'id', env)}: the TVLGModel "
                     "predicts no terminations; pass termination_fn(obs, actions, next_obs) -> (B,) bool if the task has some"
                 )
-        return cls(
+        # the env's own reward on observations where the observation determines it (no quadratic fit needed)
+        reward_env = None
+        if "reward_fn" not in kwargs:
+            spec, wrapped = registered_spec(env)
+            rule = observation_reward_fn(spec.id, dict(spec.kwargs)) if spec is not None and not wrapped else None
+            if rule is not None:
+                kwargs["reward_fn"] = rule
+                reward_env = {"env_id": spec.id, "env_kwargs": _jsonable(dict(spec.kwargs))}  # type: ignore[union-attr]
+        model = cls(
             int(np.prod(obs_space.shape)),
             int(action_space.shape[0]),
             action_low=action_space.low,
             action_high=action_space.high,
             **kwargs,
         )
+        #: the registered env whose built-in observation reward is ``reward_fn`` (rebuilt by :meth:`load`), or None
+        model.reward_env = reward_env
+        return model
 
     def seed(self, seed: int | None = None) -> None:
         """
@@ -934,7 +961,8 @@ class TVLGModel(DynamicsModel):
             "format": SAVE_FORMAT,
             "config": self._config(),
             "user_seeded": self.user_seeded,
-            "custom_reward": self.reward_fn is not None,
+            "custom_reward": self.reward_fn is not None and self.reward_env is None,
+            "reward_env": self.reward_env,
             "custom_termination": self.custom_termination,
             "n_fits": self.n_fits,
             "is_fitted": self.is_fitted,
@@ -993,6 +1021,9 @@ class TVLGModel(DynamicsModel):
         if state["custom_termination"] and termination_fn is None:
             raise ValueError(f"The model saved in {path} had a custom termination_fn, which is not saved: pass it to load()")
         config = dict(state["config"])
+        reward_env = state.get("reward_env")
+        if reward_fn is None and reward_env is not None:  # the env's built-in observation reward, rebuilt
+            reward_fn = observation_reward_fn(reward_env["env_id"], reward_env["env_kwargs"])
         model = cls(
             action_low=arrays.pop("action_low"),
             action_high=arrays.pop("action_high"),
@@ -1000,6 +1031,7 @@ class TVLGModel(DynamicsModel):
             termination_fn=termination_fn,
             **config,
         )
+        model.reward_env = reward_env if reward_fn is not None and not state["custom_reward"] else None
         model.custom_termination = bool(state["custom_termination"])
         model.user_seeded = bool(state["user_seeded"])
         model.n_fits = int(state["n_fits"])
