@@ -12,7 +12,7 @@ EXTRAS ?= tests,robotics,plots,zoo
 DEMO_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install demo test test-expensive lint format type benchmarks clean
+.PHONY: install demo test test-expensive lint format type benchmarks report clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -51,7 +51,14 @@ benchmarks: $(STAMP)
 	$(PY) benchmarks/mpc.py
 	$(PY) benchmarks/mpc_mixing.py --samples 30000 --mpc-noise 0 0.02 --threshold -4.5
 	$(PY) benchmarks/learning.py --algos naf naf_nopenalty naf_lr1e2 naf_lr1e2_nopenalty --tag mu_penalty --reference naf
-	$(PY) benchmarks/acceleration.py --samples 10000 --baseline-samples 30000 --threshold -5
+	$(PY) benchmarks/acceleration.py --variants naf naf_mpc0.5 naf_imr naf_imr_tau naf_imr_mpc0.5 naf_imr_mpc1 naf_imr_ensemble td3_imr --samples 10000 --baseline-samples 30000 --threshold -5
+	$(PY) benchmarks/acceleration.py --env sb3_naf/Canada2d-v0 --tag acceleration_canada2d --variants naf naf_imr_tau naf_imr_mpc0.5_tau --samples 10000 --baseline-samples 50000
+	$(PY) benchmarks/learned_models.py --samples 5000 --eval-every 500
+	$(PY) benchmarks/report.py
+
+# benchmarks/results/README.md from every result file (the paper's Table 1 / Table 2 forms, IQM, how to replicate)
+report: $(STAMP)
+	$(PY) benchmarks/report.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

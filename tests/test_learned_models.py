@@ -216,9 +216,7 @@ def test_mpc_plans_on_a_fitted_tvlg_model_from_observations_and_time_steps() -> 
     assert planned > idle + 0.5 * abs(idle), (planned, idle)
 
 
-@pytest.mark.parametrize(
-    "env_id", ["sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3-v0", "sb3_naf/Reacher3FixedTarget-v0"]
-)
+@pytest.mark.parametrize("env_id", ["sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3-v0", "sb3_naf/Reacher3FixedTarget-v0"])
 def test_the_tvlg_model_of_a_domain_gets_its_exact_observation_reward(env_id: str, tmp_path) -> None:
     env = gym.make(env_id, cart_cost_weight=0.05) if "Cartpole" in env_id else gym.make(env_id)
     model = TVLGModel.from_env(env)
@@ -228,7 +226,7 @@ def test_the_tvlg_model_of_a_domain_gets_its_exact_observation_reward(env_id: st
     rows = []
     for _ in range(60):
         action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
-        next_obs, reward, terminated, truncated, _ = env.step(action)
+        next_obs, reward, _, _, _ = env.step(action)
         rows.append((obs, action, next_obs, reward))
         obs = next_obs
     x, u, x_next, r = (np.array(column, dtype=np.float64) for column in zip(*rows, strict=True))

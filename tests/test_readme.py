@@ -158,7 +158,7 @@ def test_docs_state_the_mu_penalty_formula(path, formula):
 
 #: Parts of the paper this release does not have, as the docs name them: remove a part from here when it lands.
 MISSING_PARTS = re.compile(
-    r"report\.py|--ray-address",
+    r"--ray-address",
     flags=re.IGNORECASE,
 )
 
