@@ -38,8 +38,6 @@ import sys
 # fits' small matrix products about 13x slower on a busy machine.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
@@ -47,6 +45,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
 from learning import build_model
+from runner import add_arguments as add_runner_arguments
+from runner import run_grid
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
 VARIANTS = (
@@ -420,6 +420,7 @@ def main() -> None:
     )
     parser.add_argument("--speed-envs", nargs="*", default=["Reacher-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
     parser.add_argument("--jobs", type=int, default=2)
+    add_runner_arguments(parser)
     parser.add_argument("--tag", default="acceleration")
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--aggregate-only", action="store_true")
@@ -445,8 +446,7 @@ def main() -> None:
                 jobs.append((args.env, variant, seed, budget))
         jobs.sort(key=lambda job: ("imr" not in job[1], "mpc" not in job[1]))  # the slowest first
         paths = [run_path(run_dir, env_id, variant, seed) for env_id, variant, seed, _ in jobs]
-        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
-            list(pool.map(run_one, *zip(*jobs, strict=True), [args] * len(jobs), paths))
+        run_grid("acceleration", "run_one", [(*job, args) for job in jobs], paths, args.jobs, args.ray_address)
     speed = [imagination_speed(env_id, 100, args.rollout_length, 3) for env_id in args.speed_envs]
     aggregate(args, run_dir, speed)
 

@@ -17,8 +17,6 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy (see acceleration.py)
@@ -28,6 +26,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import acceleration
 from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from runner import add_arguments as add_runner_arguments
+from runner import run_grid
 
 ENVS = ("sb3_naf/Peg-v0", "sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3FixedTarget-v0")
 VARIANTS = ("naf", "naf_imr_tvlg", "naf_ilqg0.5", "naf_imr_tvlg_ilqg0.5", "naf_imr_ensemble", "naf_imr")
@@ -118,6 +118,7 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--timing-episodes", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=2)
+    add_runner_arguments(parser)
     parser.add_argument("--tag", default="learned_models")
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--aggregate-only", action="store_true")
@@ -137,13 +138,8 @@ def main() -> None:
             rollout_length=args.rollout_length, eval_every=args.eval_every, eval_episodes=args.eval_episodes
         )
         paths = [acceleration.run_path(run_dir, env_id, variant, seed) for env_id, variant, seed in jobs]
-        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
-            futures = [
-                pool.submit(acceleration.run_one, env_id, variant, seed, args.samples, run_args, path)
-                for (env_id, variant, seed), path in zip(jobs, paths, strict=True)
-            ]
-            for future in futures:
-                future.result()
+        grid = [(env_id, variant, seed, args.samples, run_args) for env_id, variant, seed in jobs]
+        run_grid("acceleration", "run_one", grid, paths, args.jobs, args.ray_address)
     sections, summary = [], []
     for env_id in args.envs:
         env_args = argparse.Namespace(

@@ -20,14 +20,14 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from runner import add_arguments as add_runner_arguments
+from runner import run_grid
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG_DIRS = (os.path.join(ROOT, "zoo_configs"), os.path.join(ROOT, "benchmarks", "configs"))
@@ -92,6 +92,14 @@ def build_model(algo: str, env_id: str, seed: int, **overrides: Any) -> tuple[An
 def run_path(run_dir: str, env_id: str, algo: str, seed: int) -> str:
     """One run's CSV; namespaced env ids (``sb3_naf/Canada2d-v0``) get ``_`` for ``/``."""
     return os.path.join(run_dir, f"{env_id.replace('/', '_')}_{algo}_seed{seed}.csv")
+
+
+def run_at(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, eval_episodes: int, path: str) -> str:
+    """:func:`run_one` writing to ``path`` (its folder the run folder): the form ``runner.run_grid`` calls."""
+    written = run_one(env_id, algo, seed, timesteps, eval_freq, eval_episodes, os.path.dirname(path))
+    if os.path.abspath(written) != os.path.abspath(path):
+        raise ValueError(f"run_one wrote {written}, not {path}")
+    return path
 
 
 def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, eval_episodes: int, run_dir: str) -> str:
@@ -222,6 +230,7 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
     parser.add_argument("--eval-freq", type=int, default=2000)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
+    add_runner_arguments(parser)
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--aggregate-only", action="store_true", help="only tabulate the runs already in <out>/<tag>_runs")
     parser.add_argument("--tag", default=tag, help="prefix of the result files (<tag>.csv, <tag>_runs/, ...)")
@@ -245,8 +254,8 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
     else:
         # Longest runs first, so the two workers finish together.
         jobs.sort(key=lambda job: -job[3])
-        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
-            paths = list(pool.map(run_one, *zip(*jobs, strict=True)))
+        paths = [run_path(run_dir, env_id, algo, seed) for env_id, algo, seed, *_ in jobs]
+        run_grid("learning", "run_at", [job[:-1] for job in jobs], paths, workers=args.jobs, ray_address=args.ray_address)
 
     rows: list[dict[str, Any]] = []
     for path in paths:

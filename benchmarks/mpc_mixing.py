@@ -18,8 +18,6 @@ import csv
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
@@ -27,6 +25,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
 from learning import build_model
+from runner import add_arguments as add_runner_arguments
+from runner import run_grid
 
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "mpc_episodes", "eval_mean", "eval_std", "mpc_ep_rew_mean", "wall_s"]
 
@@ -254,6 +254,7 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=1)
     parser.add_argument("--alphas", type=int, default=5, help="line-search step sizes, 10^linspace(0, -3, n)")
     parser.add_argument("--jobs", type=int, default=2, help="parallel worker processes")
+    add_runner_arguments(parser)
     parser.add_argument("--tag", default="mpc_mixing")
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--aggregate-only", action="store_true")
@@ -268,8 +269,7 @@ def main() -> None:
         jobs = [(args.env, x, c, seed) for x, c in configs(args) for seed in args.seeds]
         jobs.sort(key=lambda job: -job[1])  # the slowest (MPC-1) first
         paths = [run_path(run_dir, *job) for job in jobs]
-        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
-            list(pool.map(run_one, *zip(*jobs, strict=True), [args] * len(jobs), paths))
+        run_grid("mpc_mixing", "run_one", [(*job, args) for job in jobs], paths, args.jobs, args.ray_address)
     aggregate(args, run_dir)
 
 
