@@ -13,6 +13,7 @@ and the fallback the same way). Nothing else in a block changes: episodes, horiz
 """
 
 import ast
+import importlib.util
 import pathlib
 import re
 from typing import NamedTuple
@@ -155,27 +156,22 @@ def test_docs_state_the_mu_penalty_formula(path, formula):
 
 
 # --- no advertised parts that do not exist -------------------------------------------------------------------------
+# (Every part the earlier releases listed as missing, TVLG models and the rl-zoo3 entry points included, has landed;
+# what the docs name must exist.)
 
-#: Parts of the paper this release does not have, as the docs name them: remove a part from here when it lands.
-MISSING_PARTS = re.compile(
-    r"--ray-address",
-    flags=re.IGNORECASE,
-)
-
-
-def doc_sentences(path: pathlib.Path) -> list[str]:
-    """The sentences of a file's text (docstrings, comments, markdown), lines joined."""
-    text = " ".join(path.read_text(encoding="utf-8").replace("#", " ").split())
-    return re.split(r"(?<=[.!?])\s+(?=[A-Z`*(\[])|\s+-\s+|\s+\*\*", text)
+#: ``benchmarks/<name>.py`` and ``python -m sb3_naf.<module>`` / ``sb3_naf.<module>`` as the docs write them
+DOC_REFERENCES = re.compile(r"benchmarks/([a-z_]+)\.py|python -m (sb3_naf(?:\.[a-z_]+)+)")
 
 
 @pytest.mark.parametrize("path", ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "sb3_naf").rglob("*.py"))])
-def test_docs_do_not_advertise_missing_parts(path):
-    """A sentence that names learned (TVLG) models or zoo entry points says they are not in this release, or speaks
-    of the paper."""
-    claims = [
-        sentence
-        for sentence in doc_sentences(ROOT / path)
-        if MISSING_PARTS.search(sentence) and not re.search(r"not in this release|paper", sentence, flags=re.IGNORECASE)
-    ]
-    assert not claims, f"{path} advertises parts that do not exist yet: {claims}"
+def test_docs_name_only_scripts_and_modules_that_exist(path):
+    """Every benchmark script and ``python -m`` entry point the docs name is in the repository."""
+    text = (ROOT / path).read_text(encoding="utf-8")
+    missing = []
+    for match in DOC_REFERENCES.finditer(text):
+        script, module = match.groups()
+        if script is not None and not (ROOT / "benchmarks" / f"{script}.py").is_file():
+            missing.append(match.group(0))
+        if module is not None and importlib.util.find_spec(module) is None:
+            missing.append(match.group(0))
+    assert not missing, f"{path} names what does not exist: {sorted(set(missing))}"
