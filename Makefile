@@ -53,7 +53,7 @@ benchmarks: $(STAMP)
 	$(PY) benchmarks/learning.py --algos naf naf_nopenalty naf_lr1e2 naf_lr1e2_nopenalty --tag mu_penalty --reference naf
 	$(PY) benchmarks/acceleration.py --variants naf naf_mpc0.5 naf_imr naf_imr_tau naf_imr_mpc0.5 naf_imr_mpc1 naf_imr_ensemble td3_imr --samples 10000 --baseline-samples 30000 --threshold -5
 	$(PY) benchmarks/acceleration.py --env sb3_naf/Canada2d-v0 --tag acceleration_canada2d --variants naf naf_imr_tau naf_imr_mpc0.5_tau --samples 10000 --baseline-samples 50000
-	$(PY) benchmarks/learned_models.py --samples 5000 --eval-every 500
+	$(PY) benchmarks/learned_models.py --envs sb3_naf/Peg-v0 --variants naf naf_imr_tvlg_tau naf_ilqg0.5 naf_imr_tvlg_ilqg0.5_tau naf_imr_tau --samples 4000 --eval-every 500
 	$(PY) benchmarks/report.py
 
 # benchmarks/results/README.md from every result file (the paper's Table 1 / Table 2 forms, IQM, how to replicate)

@@ -63,6 +63,9 @@ VARIANTS = (
     "naf_imr_tvlg",
     "naf_ilqg0.5",
     "naf_imr_tvlg_ilqg0.5",
+    "naf_imr_tvlg_tau",
+    "naf_imr_tvlg_ilqg0.5_tau",
+    "naf_imr_ensemble_tau",
 )
 LABELS = {
     "naf": "NAF",
@@ -77,6 +80,9 @@ LABELS = {
     "naf_imr_tvlg": "NAF + ImR (TVLG)",
     "naf_ilqg0.5": "NAF + iLQG-0.5 (TVLG)",
     "naf_imr_tvlg_ilqg0.5": "NAF + ImR + iLQG-0.5 (TVLG)",
+    "naf_imr_tvlg_tau": "NAF + ImR (TVLG), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_tau": "NAF + ImR + iLQG-0.5 (TVLG), target rate per real step",
+    "naf_imr_ensemble_tau": "NAF + ImR (ensemble), target rate per real step",
 }
 
 

@@ -30,7 +30,16 @@ from runner import add_arguments as add_runner_arguments
 from runner import run_grid
 
 ENVS = ("sb3_naf/Peg-v0", "sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3FixedTarget-v0")
-VARIANTS = ("naf", "naf_imr_tvlg", "naf_ilqg0.5", "naf_imr_tvlg_ilqg0.5", "naf_imr_ensemble", "naf_imr")
+# ImR rows with the target rate spread over each real step's updates (``_tau``: the stable form on Reacher-v5,
+# benchmarks/results/acceleration.md)
+VARIANTS = (
+    "naf",
+    "naf_imr_tvlg_tau",
+    "naf_ilqg0.5",
+    "naf_imr_tvlg_ilqg0.5_tau",
+    "naf_imr_ensemble_tau",
+    "naf_imr_tau",
+)
 
 
 def env_tag(tag: str, env_id: str) -> str:
@@ -162,7 +171,9 @@ def main() -> None:
         acceleration.aggregate(env_args, run_dir, [])
         with open(os.path.join(args.out, env_args.tag + ".json")) as file:
             records = {r["variant"]: r for r in json.load(file)["results"]}
-        true_speed_up, tvlg_speed_up = speed_up(records, "naf_imr"), speed_up(records, "naf_imr_tvlg")
+        true_row = "naf_imr_tau" if "naf_imr_tau" in args.variants else "naf_imr"
+        tvlg_row = "naf_imr_tvlg_tau" if "naf_imr_tvlg_tau" in args.variants else "naf_imr_tvlg"
+        true_speed_up, tvlg_speed_up = speed_up(records, true_row), speed_up(records, tvlg_row)
         recovered = (tvlg_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
         summary.append([env_id, f"{true_speed_up:.2f}", f"{tvlg_speed_up:.2f}", f"{recovered:.2f}"])
         with open(os.path.join(args.out, env_args.tag + ".md")) as file:
@@ -181,7 +192,7 @@ def main() -> None:
         file.write(
             f"Real samples per run: {args.samples}, every real step counted (the iLQG episodes' included). ImR: "
             f"l = {args.rollout_length}, Algorithm 2's schedule (1 real + {args.rollout_length} imagined minibatch "
-            "updates per real step). TVLG: refitted every 5 real episodes on the last 10 (global NIW prior, quadratic "
+            "updates per real step; rows marked 'target rate per real step': tau = 0.005 / (1 + l)). TVLG: refitted every 5 real episodes on the last 10 (global NIW prior, quadratic "
             "reward fit), one KL-iLQG step per refit; iLQG-0.5: one episode of the linear-Gaussian controller per NAF "
             "episode. Evaluation: the greedy NAF policy every "
             f"{args.eval_every} real samples on {args.eval_episodes} episodes. Columns as in acceleration.md.\n\n"
