@@ -192,7 +192,8 @@ def main() -> None:
         file.write(
             f"Real samples per run: {args.samples}, every real step counted (the iLQG episodes' included). ImR: "
             f"l = {args.rollout_length}, Algorithm 2's schedule (1 real + {args.rollout_length} imagined minibatch "
-            "updates per real step; rows marked 'target rate per real step': tau = 0.005 / (1 + l)). TVLG: refitted every 5 real episodes on the last 10 (global NIW prior, quadratic "
+            "updates per real step; rows marked 'target rate per real step': tau = 0.005 / (1 + l)). TVLG: refitted "
+            "every 5 real episodes on the last 10 (global NIW prior, the env's observation reward or a quadratic "
             "reward fit), one KL-iLQG step per refit; iLQG-0.5: one episode of the linear-Gaussian controller per NAF "
             "episode. Evaluation: the greedy NAF policy every "
             f"{args.eval_every} real samples on {args.eval_episodes} episodes. Columns as in acceleration.md.\n\n"
