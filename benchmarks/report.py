@@ -84,7 +84,15 @@ PAPER_TABLE2: dict[str, dict[str, tuple[str, str]]] = {
     },
 }
 #: acceleration.py variant -> the paper's Table 2 column it corresponds to.
-PAPER_TABLE2_COLUMN = {"naf": "-", "naf_mpc0.5": "0.5", "naf_imr": "ImR", "naf_imr_mpc0.5": "ImR,0.5", "naf_imr_mpc1": "ImR,1"}
+PAPER_TABLE2_COLUMN = {
+    "naf": "-",
+    "naf_mpc0.5": "0.5",
+    "naf_imr": "ImR",
+    "naf_imr_tau": "ImR",
+    "naf_imr_mpc0.5": "ImR,0.5",
+    "naf_imr_mpc0.5_tau": "ImR,0.5",
+    "naf_imr_mpc1": "ImR,1",
+}
 #: env -> the paper's Table 2 domain (Reacher-v5 is Gymnasium's 2-DOF reacher, the paper's is 3-DOF: the same task
 #: family, another arm and reward scale).
 PAPER_TABLE2_DOMAIN = {
