@@ -57,6 +57,7 @@ VARIANTS = (
     "naf_imr_mpc0.5",
     "naf_imr_mpc0.5_tau",
     "naf_imr_mpc1",
+    "naf_imr_mpc1_tau",
     "naf_imr_ensemble",
     "td3_imr",
     # learned local models (benchmarks/learned_models.py)
@@ -75,6 +76,7 @@ LABELS = {
     "naf_imr_mpc0.5": "NAF + ImR (true) + MPC-0.5",
     "naf_imr_mpc0.5_tau": "NAF + ImR (true) + MPC-0.5, target rate per real step",
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
+    "naf_imr_mpc1_tau": "NAF + ImR (true) + MPC-1, target rate per real step",
     "naf_imr_ensemble": "NAF + ImR (ensemble)",
     "td3_imr": "TD3 + ImR (true)",
     "naf_imr_tvlg": "NAF + ImR (TVLG)",
