@@ -92,6 +92,7 @@ PAPER_TABLE2_COLUMN = {
     "naf_imr_mpc0.5": "ImR,0.5",
     "naf_imr_mpc0.5_tau": "ImR,0.5",
     "naf_imr_mpc1": "ImR,1",
+    "naf_imr_mpc1_tau": "ImR,1",
 }
 #: env -> the paper's Table 2 domain (Reacher-v5 is Gymnasium's 2-DOF reacher, the paper's is 3-DOF: the same task
 #: family, another arm and reward scale).
