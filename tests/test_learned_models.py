@@ -237,3 +237,16 @@ def test_the_tvlg_model_of_a_domain_gets_its_exact_observation_reward(env_id: st
     loaded = TVLGModel.load(tmp_path / "tvlg.npz")
     np.testing.assert_array_equal(loaded.reward_fn(x, u, x_next), model.reward_fn(x, u, x_next))
     assert TVLGModel.from_env(gym.make("sb3_naf/Peg-v0")).reward_fn is None  # Peg's alignment term: a reward fit
+
+
+def test_same_seed_same_replay_buffer_with_ilqg_episodes() -> None:
+    def buffer(seed: int) -> tuple[np.ndarray, np.ndarray]:
+        model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=seed, **small())
+        model.learn(160, callback=LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2))
+        n = model.replay_buffer.size()
+        return model.replay_buffer.observations[:n].copy(), model.replay_buffer.actions[:n].copy()
+
+    (obs_a, act_a), (obs_b, act_b), (_, act_c) = buffer(0), buffer(0), buffer(1)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(act_a, act_b)
+    assert not np.array_equal(act_a[: len(act_c)], act_c[: len(act_a)])

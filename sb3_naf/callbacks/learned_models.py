@@ -172,7 +172,6 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         self.n_fits = 0
         self.horizon = 0
         self._episodes_since_fit = 0
-        self._agent_offset = 0
         self._episode: dict[str, list[Any]] | None = None
         self._ilqg_episode: dict[str, list[Any]] = {"obs": [], "actions": [], "rewards": []}
         self._current_returns: list[float] = []
@@ -366,15 +365,11 @@ class LearnedILQGCallback(MPCEpisodeCallback):
     # ----------------------------------------------------------------------------------------------------------------
     def _write_mpc_episodes(self) -> None:
         """At an episode boundary: iLQG episodes until iLQG / all episodes >= x, counted from the first controller on."""
-        self._boundary_pending = False
         if self.lg_controller is None:
+            self._boundary_pending = False
             self._agent_offset = self.n_agent_episodes  # no controller yet: these episodes owe no iLQG episode
             return
-        n_steps, n_episodes = self.n_mpc_timesteps, self.n_mpc_episodes
-        while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes - self._agent_offset):
-            self.run_episode()
-        if self.train_on_mpc_steps:
-            self._train_on_mpc_steps(self.n_mpc_timesteps - n_steps, self.n_mpc_episodes - n_episodes)
+        super()._write_mpc_episodes()
 
     # ----------------------------------------------------------------------------------------------------------------
     # save / load

@@ -181,6 +181,8 @@ class MPCEpisodeCallback(BaseCallback):
         self._n_runs = 0
         self._gradient_step_debt = 0.0
         self._running_returns: np.ndarray | None = None
+        #: the algorithm's episodes that owe no controller episode (subclasses whose controller is not ready at once)
+        self._agent_offset = 0
 
     @property
     def mpc_only(self) -> bool:
@@ -296,7 +298,7 @@ class MPCEpisodeCallback(BaseCallback):
         """x < 1, at an episode boundary: MPC episodes until MPC / all episodes >= x, then their gradient steps."""
         self._boundary_pending = False
         n_steps, n_episodes = self.n_mpc_timesteps, self.n_mpc_episodes
-        while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes):
+        while self.n_mpc_episodes < self.mpc_fraction * (self.n_mpc_episodes + self.n_agent_episodes - self._agent_offset):
             self.run_episode()
         if self.train_on_mpc_steps:
             self._train_on_mpc_steps(self.n_mpc_timesteps - n_steps, self.n_mpc_episodes - n_episodes)
