@@ -44,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
-from learning import build_model
+from learning import build_experiment, evaluate, make_eval_env
 from runner import add_arguments as add_runner_arguments
 from runner import run_grid
 
@@ -110,8 +110,6 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     """One run of ``variant``: evaluated every ``args.eval_every`` real samples until ``samples``; rows to ``path``."""
     import gymnasium as gym
     import torch as th
-    from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.monitor import Monitor
 
     from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback, MPCEpisodeCallback, default_mpc_factory
     from sb3_naf.common.buffers import paper_schedule
@@ -123,8 +121,9 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     algo, dynamics, fraction, ilqg_fraction = parse(variant)
     tau = 0.005 if variant.endswith("_tau") else None  # NAF's and TD3's default tau
     overrides = paper_schedule(1, args.rollout_length, tau=tau) if dynamics else {}
-    model, _ = build_model(algo, env_id, seed, **overrides)
-    callbacks: list[Any] = []
+    experiment = build_experiment(algo, env_id, seed, **overrides)
+    model = experiment.model
+    callbacks: list[Any] = list(experiment.callbacks)  # the file's callback: entries (none in the packaged files)
     mpc: Any = None
     tvlg = None
     if dynamics == "tvlg" or ilqg_fraction > 0:
@@ -147,13 +146,12 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
             model_arg, rollout_length=args.rollout_length, n_rollouts=args.rollout_length, rollout_freq=args.rollout_length
         )
         callbacks.append(imagination)
-    eval_env = Monitor(gym.make(env_id))
-    eval_env.reset(seed=seed + 20_000)
+    eval_env = make_eval_env(experiment, seed + 20_000)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
 
     def record(model: Any, n_samples: int) -> None:
-        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+        mean, std = evaluate(model, eval_env, args.eval_episodes)
         rows.append(
             {
                 "samples": n_samples,

@@ -1,8 +1,10 @@
 """
 Learning curves of NAF vs SB3's DDPG, TD3 and SAC with equal env-step budgets.
 
-Hyperparameters come from ``zoo_configs/<algo>.yml`` (rl-zoo format): NAF's published settings and, for the
-baselines, SB3's defaults with Gaussian noise 0.1 (SAC: its own entropy-driven exploration). Every run is
+Hyperparameters come from ``zoo_configs/<algo>.yml`` (rl-zoo format), parsed by rl-zoo3 itself
+(:func:`sb3_naf.zoo.build_experiment`: ``normalize``, ``n_envs``, wrappers, ``callback``, schedules all apply): NAF's
+published settings and, for the baselines, SB3's defaults with Gaussian noise 0.1 (SAC: its own entropy-driven
+exploration). Every run is
 evaluated every ``--eval-freq`` env steps with deterministic actions on a separate, seeded env. A run
 "diverges" if training raises (e.g. a non-finite loss) or its parameters become non-finite.
 
@@ -36,57 +38,66 @@ DEFAULT_STEPS = {"Pendulum-v1": 10_000, "Reacher-v5": 30_000}
 FIELDS = ["env", "algo", "seed", "timesteps", "mean_return", "std_return", "wall_seconds", "diverged"]
 
 
-def load_config(algo: str, env_id: str) -> dict[str, Any]:
+def config_path(algo: str) -> str:
     """
-    Hyperparameters of ``algo`` on ``env_id`` from ``zoo_configs/<algo>.yml`` (rl-zoo format), or for
-    benchmark-only variants such as ``naf_shared`` from ``benchmarks/configs/<algo>.yml``.
+    The hyperparameter file of ``algo``: ``zoo_configs/<algo>.yml`` (rl-zoo format), or for benchmark-only variants
+    such as ``naf_shared`` (the algorithm before the first ``_`` with other hyperparameters)
+    ``benchmarks/configs/<algo>.yml``.
     """
-    import yaml
-
     paths = [os.path.join(folder, f"{algo}.yml") for folder in CONFIG_DIRS]
     path = next((p for p in paths if os.path.exists(p)), None)
     if path is None:
         raise FileNotFoundError(f"no hyperparameter file for {algo}: looked for {paths}")
+    return path
+
+
+def file_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """``algo``'s entry for ``env_id`` as its file writes it, and the file (relative to the repository), for results."""
+    import yaml
+
+    path = config_path(algo)
     with open(path) as file:
-        configs = yaml.safe_load(file)
-    if env_id not in configs:
+        entry = (yaml.safe_load(file) or {}).get(env_id)
+    if entry is None:
         raise KeyError(f"{path} has no entry for {env_id}")
-    return dict(configs[env_id])
+    return {"file": os.path.relpath(path, ROOT), **entry}
 
 
-def build_model(algo: str, env_id: str, seed: int, **overrides: Any) -> tuple[Any, int | None]:
+def build_experiment(algo: str, env_id: str, seed: int, **overrides: Any) -> Any:
     """
-    The model with its zoo hyperparameters (``overrides`` replace or add constructor arguments, e.g. an imagination
-    buffer); returns it and the config's ``n_timesteps``.
+    The model of ``algo`` on ``env_id`` built by rl-zoo3's own parsing of its file (:func:`sb3_naf.zoo.build_experiment`:
+    ``normalize``, ``n_envs``, ``env_wrapper``, ``frame_stack``, ``callback``, schedules, noise), so a benchmark trains
+    what ``python -m sb3_naf.train --algo <algo> --env <env_id> --seed <seed> -conf <file>`` trains. ``overrides``
+    replace or add constructor arguments (e.g. an imagination buffer).
+
+    :return: a :class:`sb3_naf.zoo.ZooExperiment` (``.model``, ``.callbacks`` for ``learn``, ``.n_timesteps``,
+        ``.make_eval_env(seed)``)
     """
-    import gymnasium as gym
-    from stable_baselines3 import DDPG, SAC, TD3
-    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+    from sb3_naf.zoo import build_experiment as zoo_build_experiment
 
-    from sb3_naf import NAF, PrecisionOUNoise
+    return zoo_build_experiment(algo.split("_")[0], env_id, seed, config=config_path(algo), overrides=overrides)
 
-    classes = {"naf": NAF, "ddpg": DDPG, "td3": TD3, "sac": SAC}
-    config = load_config(algo, env_id)
-    n_timesteps = config.pop("n_timesteps", None)
-    policy = config.pop("policy", "MlpPolicy")
-    noise_type, noise_std = config.pop("noise_type", None), config.pop("noise_std", 0.1)
-    if "policy_kwargs" in config and isinstance(config["policy_kwargs"], str):
-        config["policy_kwargs"] = eval(config["policy_kwargs"])  # rl-zoo stores policy_kwargs as a Python string
-    env = gym.make(env_id)
-    n_actions = env.action_space.shape[0]  # type: ignore[index]
-    if noise_type == "normal":
-        config["action_noise"] = NormalActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
-    elif noise_type == "ornstein-uhlenbeck":
-        config["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n_actions), noise_std * np.ones(n_actions))
-    elif noise_type == "precision-ou":  # NAF-P (sb3_naf.PrecisionOUNoise), not an rl-zoo noise type
-        config["action_noise"] = PrecisionOUNoise(
-            n_actions, sigma=noise_std, precision_start=config.pop("noise_precision_start", 0)
-        )
-    elif noise_type is not None:
-        raise ValueError(f"unknown noise_type {noise_type}")
-    # A variant "<algo>_<name>" (e.g. naf_shared) is the algorithm <algo> with other hyperparameters.
-    config.update(overrides)
-    return classes[algo.split("_")[0]](policy, env, seed=seed, verbose=0, **config), n_timesteps
+
+def make_eval_env(experiment: Any, seed: int) -> Any:
+    """
+    The experiment's evaluation env (rl-zoo3's: the training env's wrappers, frozen normalisation), reset once with
+    ``seed``; the episodes :func:`evaluate` then runs follow that reset, as after ``Monitor(gym.make(env_id)).reset(seed)``
+    (the form earlier result files were made with: the same episodes).
+    """
+    env = experiment.make_eval_env(seed)
+    env.reset()
+    return env
+
+
+def evaluate(model: Any, eval_env: Any, n_episodes: int) -> tuple[float, float]:
+    """Mean and std of ``n_episodes`` deterministic episodes, the normalisation statistics synced first (rl-zoo3's)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import sync_envs_normalization
+
+    if model.get_env() is not None:
+        sync_envs_normalization(model.get_env(), eval_env)
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_episodes, deterministic=True)
+    return float(mean), float(std)
 
 
 def run_path(run_dir: str, env_id: str, algo: str, seed: int) -> str:
@@ -104,10 +115,7 @@ def run_at(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, ev
 
 def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, eval_episodes: int, run_dir: str) -> str:
     """Train one (env, algo, seed) and write its evaluation curve; returns the CSV path."""
-    import gymnasium as gym
     import torch as th
-    from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.monitor import Monitor
 
     th.set_num_threads(1)
     path = run_path(run_dir, env_id, algo, seed)
@@ -116,9 +124,9 @@ def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, e
             rows = list(csv.DictReader(file))
         if rows and (int(rows[-1]["timesteps"]) >= timesteps or rows[-1]["diverged"] == "True"):
             return path  # finished earlier: resume skips it
-    model, _ = build_model(algo, env_id, seed)
-    eval_env = Monitor(gym.make(env_id))
-    eval_env.reset(seed=10_000 + seed)
+    experiment = build_experiment(algo, env_id, seed)
+    model = experiment.model
+    eval_env = make_eval_env(experiment, 10_000 + seed)
     rows = []
     start = time.time()
     diverged = False
@@ -126,7 +134,7 @@ def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, e
     while done_steps < timesteps and not diverged:
         chunk = min(eval_freq, timesteps - done_steps)
         try:
-            model.learn(chunk, reset_num_timesteps=False)
+            model.learn(chunk, callback=experiment.callbacks, reset_num_timesteps=False)
         except (FloatingPointError, ValueError, RuntimeError) as error:  # NAF raises NonFiniteLossError
             print(f"{env_id} {algo} seed {seed}: training stopped: {error}", flush=True)
             diverged = True
@@ -136,9 +144,10 @@ def run_one(env_id: str, algo: str, seed: int, timesteps: int, eval_freq: int, e
         if diverged:
             mean, std = math.nan, math.nan
         else:
-            mean, std = evaluate_policy(model, eval_env, n_eval_episodes=eval_episodes, deterministic=True)
+            mean, std = evaluate(model, eval_env, eval_episodes)
         rows.append([env_id, algo, seed, done_steps, mean, std, round(time.time() - start, 1), diverged])
         print(f"{env_id} {algo} seed {seed} step {done_steps}: {mean:.3f} +/- {std:.3f}", flush=True)
+    os.makedirs(run_dir, exist_ok=True)
     with open(path, "w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(FIELDS)
@@ -279,7 +288,7 @@ def main(argv: list[str] | None = None, description: str = __doc__ or "", tag: s
     th.set_num_threads(1)  # as in every worker: the metadata reports one torch thread per run
     meta = metadata("cpu")
     meta["machine"]["workers"] = args.jobs
-    configs = {algo: {env_id: load_config(algo, env_id) for env_id in args.envs} for algo in args.algos}
+    configs = {algo: {env_id: file_entry(algo, env_id) for env_id in args.envs} for algo in args.algos}
     write_json(
         os.path.join(args.out, f"{args.tag}.json"),
         {"meta": meta, "settings": vars(args), "configs": configs, "summary": summary},

@@ -129,11 +129,12 @@ def episodes(env_id: str, policy: str, args: argparse.Namespace, naf: Any = None
 def train_naf(timesteps: int) -> Any:
     """NAF with the Reacher-v5 settings of zoo_configs/naf.yml (the learning benchmark's), seed 0."""
     import torch as th
-    from learning import build_model
+    from learning import build_experiment
 
     th.set_num_threads(1)
-    model, _ = build_model("naf", "Reacher-v5", seed=0)
-    model.learn(timesteps)
+    experiment = build_experiment("naf", "Reacher-v5", seed=0)
+    model = experiment.model
+    model.learn(timesteps, callback=experiment.callbacks)
     return model
 
 

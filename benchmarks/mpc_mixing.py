@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
-from learning import build_model
+from learning import build_experiment, evaluate, make_eval_env
 from runner import add_arguments as add_runner_arguments
 from runner import run_grid
 
@@ -53,16 +53,14 @@ def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argpars
     One NAF run with MPC-``fraction`` (Eq. (2) noise scale ``noise`` in the MPC episodes), evaluated every
     ``args.eval_every`` real samples; rows written to ``path``.
     """
-    import gymnasium as gym
     import torch as th
-    from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.monitor import Monitor
 
     from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
 
     th.set_num_threads(1)
     alphas = 10 ** np.linspace(0, -3, args.alphas)
-    model, _ = build_model("naf", env_id, seed)
+    experiment = build_experiment("naf", env_id, seed)
+    model = experiment.model
     mpc = None
     if fraction > 0:
         # The same controller as benchmarks/mpc.py (forward differences, line search over --alphas step sizes).
@@ -75,13 +73,12 @@ def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argpars
             fd_method="forward",
         )
         mpc = MPCEpisodeCallback(fraction, factory, seed=seed + 10_000)
-    eval_env = Monitor(gym.make(env_id))
-    eval_env.reset(seed=seed + 20_000)
+    eval_env = make_eval_env(experiment, seed + 20_000)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
 
     def record(model: Any, n_samples: int) -> None:
-        mean, std = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+        mean, std = evaluate(model, eval_env, args.eval_episodes)
         mpc_mean = float(np.mean(mpc.mpc_returns)) if mpc is not None and mpc.mpc_returns else float("nan")
         rows.append(
             {
@@ -101,7 +98,7 @@ def run_one(env_id: str, fraction: float, noise: float, seed: int, args: argpars
         return mpc.total_timesteps if mpc is not None else model.num_timesteps
 
     budget = budget_evaluation(real_samples, args.samples, args.eval_every, record)  # after MPC: it checks at rollout ends
-    callbacks = [mpc, budget] if mpc is not None else [budget]
+    callbacks = [*experiment.callbacks, *([mpc] if mpc is not None else []), budget]
     model.learn(args.samples, callback=callbacks)
     if mpc is not None and mpc.controller is not None:
         failures = sum(getattr(c, "n_failures", 0) for c in (mpc.controllers or [mpc.controller]))

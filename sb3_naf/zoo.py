@@ -28,13 +28,16 @@ callback, wrapper, policy or buffer class that cannot be imported are errors nam
 
 import argparse
 import contextlib
+import dataclasses
 import difflib
 import functools
 import importlib
 import inspect
+import io
 import os
 import re
 import sys
+import tempfile
 from collections.abc import Callable, Collection, Iterator, Mapping
 from typing import Any
 
@@ -44,6 +47,8 @@ from gymnasium import spaces
 from rl_zoo3 import hyperparams_opt as zoo_hyperparams_opt
 from rl_zoo3 import utils as zoo_utils
 from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -446,6 +451,12 @@ def _read_hyperparameters(original: Callable[..., Any]) -> Callable[..., Any]:
         env_id = self.env_name.gym_id
         check_env_entry(self.config, env_id, ("atari", "default") if getattr(self, "_is_atari", False) else ("default",))
         hyperparams, saved_hyperparams = original(self)
+        if self.storage and self.study_name and self.trial_id:  # rl-zoo3's condition for loading a trial
+            trial_params = self.load_trial(self.storage, self.study_name, self.trial_id, convert=False)
+            if apply_trial_knobs(hyperparams, trial_params):
+                # config.yml: what is trained (the knobs inside the callbacks and the schedule, not beside them)
+                saved_hyperparams.clear()
+                saved_hyperparams.update((key, hyperparams[key]) for key in sorted(hyperparams))
         check_hyperparameters(
             hyperparams,
             self.algo,
@@ -498,13 +509,6 @@ def _preprocess_action_noise(original: Callable[..., Any]) -> Callable[..., Any]
     return preprocess_action_noise
 
 
-_HOOKS: dict[str, Callable[[Callable[..., Any]], Callable[..., Any]]] = {
-    "read_hyperparameters": _read_hyperparameters,
-    "_preprocess_hyperparams": _preprocess_hyperparams,
-    "_preprocess_action_noise": _preprocess_action_noise,
-}
-
-
 # ---------------------------------------------------------------------------------------------------------------------
 # Optuna (``--optimize``): what the paper calls sensitive, and more
 
@@ -543,9 +547,10 @@ def sample_naf_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
     """
     rl-zoo3 sampler of NAF hyperparameters for ``--optimize``: the paper's sensitive ones (learning rate, exploration
     size and type including NAF-P, batch normalisation; appendix, Sec. 6.1) plus towers vs trunk, gradient steps per
-    env step (the paper's I), the target rate tau, the batch size and ``mu_penalty_coef``. The model-based callbacks'
-    knobs are not sampled here (rl-zoo3's objective takes its callbacks from the YAML file, fixed over the study):
-    tune them with a ``-params`` grid or several studies.
+    env step (the paper's I), the target rate tau, the batch size and ``mu_penalty_coef``. The model-based knobs of
+    the callbacks the file names (:data:`CALLBACK_KNOBS`: MPC / iLQG fraction, rollout length and count, refit
+    interval) are sampled beside these by the objective hook :func:`register` installs; with Algorithm 2's schedule in
+    the file, ``gradient_steps`` is its I and the rollout length its l.
 
     :param trial: the Optuna trial
     :param n_actions: action dimension (for the noise)
@@ -575,6 +580,151 @@ def sample_naf_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
     return hyperparams
 
 
+#: the model-based knobs ``--optimize`` samples for the sb3_naf callbacks a file's ``callback:`` key names
+#: (class name -> argument -> choices); Optuna's parameter is ``"<class>.<argument>"``
+CALLBACK_KNOBS: dict[str, dict[str, list[Any]]] = {
+    "MPCEpisodeCallback": {"mpc_fraction": [0.1, 0.25, 0.5, 1.0]},
+    "ImaginationRolloutCallback": {"rollout_length": [1, 2, 5, 10], "n_rollouts": [5, 10, 20]},
+    "LearnedILQGCallback": {"ilqg_fraction": [0.0, 0.25, 0.5], "refit_every": [1, 5, 10]},
+}
+
+#: the Optuna parameter of ImaginationRolloutCallback's rollout length, which is also the schedule's l
+ROLLOUT_LENGTH_KNOB = "ImaginationRolloutCallback.rollout_length"
+
+
+def _callback_entries(callbacks: Any) -> list[tuple[str, dict[str, Any]]]:
+    """:param callbacks: a ``callback:`` value (a path, a ``{path: kwargs}``, or a list of them) :return: (path, kwargs)"""
+    if callbacks is None:
+        return []
+    items = callbacks if isinstance(callbacks, list) else [callbacks]
+    entries: list[tuple[str, dict[str, Any]]] = []
+    for item in items:
+        if isinstance(item, str):
+            entries.append((item, {}))
+        else:
+            (path, kwargs), *rest = dict(item).items()
+            if rest:
+                raise ValueError(f"a callback entry holds one class, got {sorted(dict(item))}")
+            entries.append((path, dict(kwargs or {})))
+    return entries
+
+
+def with_callback_knobs(callbacks: Any, knobs: Mapping[str, Any]) -> Any:
+    """
+    :param callbacks: a ``callback:`` value
+    :param knobs: ``{"<class>.<argument>": value}`` (:data:`CALLBACK_KNOBS`' parameters)
+    :return: the value in list form with those arguments set on the callbacks of that class (None stays None)
+    """
+    if callbacks is None:
+        return None
+    entries: list[Any] = []
+    for path, kwargs in _callback_entries(callbacks):
+        name = path.rsplit(".", 1)[-1]
+        kwargs.update({key.split(".", 1)[1]: value for key, value in knobs.items() if key.split(".", 1)[0] == name})
+        entries.append({path: kwargs} if kwargs else path)
+    return entries
+
+
+def sample_callback_knobs(trial: Any, callbacks: Any) -> dict[str, Any]:
+    """
+    Sample the model-based knobs of the sb3_naf callbacks a ``callback:`` value names (:data:`CALLBACK_KNOBS`).
+
+    :param trial: the Optuna trial
+    :param callbacks: the file's ``callback:`` value
+    :return: ``{"<class>.<argument>": value}``
+    """
+    names = {path.rsplit(".", 1)[-1] for path, _ in _callback_entries(callbacks)}
+    return {
+        f"{name}.{argument}": trial.suggest_categorical(f"{name}.{argument}", choices)
+        for name in sorted(names & set(CALLBACK_KNOBS))
+        for argument, choices in CALLBACK_KNOBS[name].items()
+    }
+
+
+def _parsed_schedule(hyperparams: Mapping[str, Any]) -> tuple[int, int, int] | None:
+    """
+    :param hyperparams: parsed hyperparameters (``imagination_schedule`` expanded)
+    :return: (I, l, imagined buffer size) of Algorithm 2's schedule, or None without one
+    """
+    kwargs = hyperparams.get("replay_buffer_kwargs") or {}
+    buffer_class = hyperparams.get("replay_buffer_class")
+    if not (isinstance(buffer_class, type) and buffer_class.__name__ == "ImaginationReplayBuffer"):
+        return None
+    if kwargs.get("real_ratio") is not None or "imagined_per_real" not in kwargs:
+        return None  # MBPO-style mixed minibatches: no I / l schedule
+    length = int(kwargs["imagined_per_real"])
+    steps = int(hyperparams.get("gradient_steps", 1 + length))
+    return max(1, steps // (1 + length)), length, int(kwargs.get("imagined_buffer_size", 100_000))
+
+
+def _objective(original: Callable[..., Any]) -> Callable[..., Any]:
+    """
+    :param original: ``ExperimentManager.objective``
+    :return: it, with the model-based knobs of the file's callbacks sampled too; with Algorithm 2's schedule in the
+        file, the sampler's ``gradient_steps`` is read as the schedule's I (so that the I * l imagined updates stay)
+    """
+
+    @functools.wraps(original)
+    def objective(self: ExperimentManager, trial: Any) -> Any:
+        saved_callbacks, saved_sampler = self.specified_callbacks, zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo]
+        knobs = sample_callback_knobs(trial, saved_callbacks)
+        schedule = _parsed_schedule(self._hyperparams)
+        if schedule is not None:
+            updates, length, size = schedule
+            length = int(knobs.get(ROLLOUT_LENGTH_KNOB, length))
+
+            def scheduled_sampler(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> Any:
+                params = saved_sampler(trial, n_actions, n_envs, additional_args)
+                per_step = int(params.pop("gradient_steps", updates))
+                params.update(paper_schedule(per_step, length, imagined_buffer_size=size))
+                return params
+
+            zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo] = scheduled_sampler
+        self.specified_callbacks = with_callback_knobs(saved_callbacks, knobs)
+        try:
+            return original(self, trial)
+        finally:
+            self.specified_callbacks = saved_callbacks
+            zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo] = saved_sampler
+
+    return objective
+
+
+def apply_trial_knobs(hyperparams: dict[str, Any], trial_params: Mapping[str, Any]) -> list[str]:
+    """
+    For ``--trial-id``: move a stored trial's model-based knobs (``"<class>.<argument>"`` keys, which rl-zoo3's
+    converters pass through) into the ``callback:`` entries, and with an ``imagination_schedule`` in the file its
+    sampled ``gradient_steps`` (the schedule's I) and rollout length into the schedule.
+
+    :param hyperparams: the env's hyperparameters with the trial's applied (modified in place)
+    :param trial_params: the trial's raw parameters
+    :return: the keys changed
+    """
+    knobs = {key: hyperparams.pop(key) for key in list(hyperparams) if key.split(".", 1)[0] in CALLBACK_KNOBS}
+    knobs.update({key: value for key, value in trial_params.items() if key.split(".", 1)[0] in CALLBACK_KNOBS})
+    changed = sorted(knobs)
+    if knobs and "callback" in hyperparams:
+        hyperparams["callback"] = with_callback_knobs(hyperparams["callback"], knobs)
+    schedule = hyperparams.get(IMAGINATION_KEY)
+    if schedule is not None and ("gradient_steps" in trial_params or ROLLOUT_LENGTH_KNOB in knobs):
+        kwargs = _imagination_kwargs(schedule, IMAGINATION_KEY)
+        if "gradient_steps" in trial_params:
+            kwargs["updates_per_step"] = int(hyperparams.pop("gradient_steps"))
+        if ROLLOUT_LENGTH_KNOB in knobs:
+            kwargs["rollout_length"] = int(knobs[ROLLOUT_LENGTH_KNOB])
+        hyperparams[IMAGINATION_KEY] = kwargs
+        changed.append(IMAGINATION_KEY)
+    return changed
+
+
+_HOOKS: dict[str, Callable[[Callable[..., Any]], Callable[..., Any]]] = {
+    "read_hyperparameters": _read_hyperparameters,
+    "_preprocess_hyperparams": _preprocess_hyperparams,
+    "_preprocess_action_noise": _preprocess_action_noise,
+    "objective": _objective,
+}
+
+
 def register() -> None:
     """
     Make rl-zoo3 know NAF and sb3_naf's hyperparameter keys (idempotent): ``rl_zoo3.utils.ALGOS["naf"] = NAF``
@@ -598,6 +748,113 @@ def register() -> None:
             wrapped = hook(method)
             setattr(wrapped, _HOOK_ATTR, True)
             setattr(ExperimentManager, name, wrapped)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Models from a hyperparameter file, as rl-zoo3 builds them (for scripts: benchmarks/ use it)
+
+
+@dataclasses.dataclass
+class ZooExperiment:
+    """
+    A model built from an rl-zoo3 hyperparameter file by rl-zoo3's own parsing (:func:`build_experiment`).
+
+    :param model: the algorithm, on rl-zoo3's training env (``n_envs``, ``env_wrapper``, ``normalize``,
+        ``frame_stack``, ... applied)
+    :param n_timesteps: the file's ``n_timesteps`` (or the one given)
+    :param callbacks: the file's ``callback:`` entries, built; pass them to ``model.learn``
+    :param hyperparams: the file's entry (with ``-params``-style overrides) as rl-zoo3 saves it in ``config.yml``
+    :param manager: the ``ExperimentManager`` that parsed it (its ``create_envs`` builds more envs like the model's)
+    """
+
+    model: BaseAlgorithm
+    n_timesteps: int
+    callbacks: list[BaseCallback]
+    hyperparams: dict[str, Any]
+    manager: ExperimentManager
+
+    def make_eval_env(self, seed: int | None = None) -> VecEnv:
+        """
+        rl-zoo3's evaluation env for this experiment (its ``EvalCallback``'s: the same wrappers, ``VecNormalize`` with
+        frozen statistics and raw rewards; sync the statistics with
+        ``stable_baselines3.common.vec_env.sync_envs_normalization`` before evaluating).
+
+        :param seed: seed of its first reset (None: rl-zoo3's, the experiment's seed)
+        :return: the env (``n_eval_envs`` = 1)
+        """
+        with _quiet(self.manager.verbose):
+            env = self.manager.create_envs(self.manager.n_eval_envs, eval_env=True, no_log=True)
+        if seed is not None:
+            env.seed(seed)
+        return env
+
+
+@contextlib.contextmanager
+def _quiet(verbose: int) -> Iterator[None]:
+    """rl-zoo3 prints its hyperparameters whatever its verbosity: silence stdout at ``verbose`` 0."""
+    if verbose > 0:
+        yield
+        return
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
+
+
+def build_experiment(
+    algo: str,
+    env_id: str,
+    seed: int = 0,
+    config: str | None = None,
+    hyperparams: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
+    n_timesteps: int = 0,
+    verbose: int = 0,
+    device: str = "auto",
+) -> ZooExperiment:
+    """
+    The model ``python -m sb3_naf.train --algo <algo> --env <env_id> --seed <seed> -conf <config> -params ...`` would
+    train, built by rl-zoo3's ``ExperimentManager`` (its hyperparameter reading, schedules, ``normalize``,
+    ``n_envs``, ``env_wrapper``, ``frame_stack``, ``callback``, action noise, with sb3_naf's keys and checks), without
+    rl-zoo3's log folder, evaluation callback or saved files.
+
+    :param algo: an rl-zoo3 algorithm name (``naf``, ``td3``, ...)
+    :param env_id: the env, an entry of the file
+    :param seed: the model's and the training envs' seed, as ``--seed``
+    :param config: the hyperparameter file (``-conf``; None: the packaged ``naf.yml`` for NAF, rl-zoo3's own file
+        for its algorithms)
+    :param hyperparams: replace or add file entries before parsing, as ``-params`` (YAML values: strings for
+        ``policy_kwargs``, ``lin_1e-3`` schedules, ...)
+    :param overrides: constructor arguments as Python objects (a buffer class, a schedule function), passed after
+        parsing; they replace the parsed values
+    :param n_timesteps: replaces the file's ``n_timesteps`` when > 0 (``-n``)
+    :param verbose: the model's verbosity; rl-zoo3's printing is silenced at 0
+    :param device: the model's device
+    :return: the model with its callbacks, budget and evaluation env factory
+    """
+    register()
+    if config is None and algo == ALGO_NAME:
+        config = default_config_path()
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        algo,
+        env_id,
+        # never created: build_experiment writes no log folder (ExperimentManager only derives paths from it)
+        log_folder=os.path.join(tempfile.gettempdir(), "sb3_naf_build_experiment"),
+        n_timesteps=n_timesteps,
+        eval_freq=-1,
+        hyperparams=hyperparams,
+        seed=seed,
+        verbose=verbose,
+        device=device,
+        config=config,
+    )
+    with _quiet(verbose):
+        unprocessed, saved = manager.read_hyperparameters()
+        parsed, manager.env_wrapper, manager.callbacks, manager.vec_env_wrapper = manager._preprocess_hyperparams(unprocessed)
+        env = manager.create_envs(manager.n_envs, no_log=True)
+        parsed = manager._preprocess_action_noise(parsed, saved, env)
+    parsed.update(overrides or {})
+    model = zoo_utils.ALGOS[algo](env=env, seed=seed, verbose=verbose, device=device, **parsed)
+    return ZooExperiment(model, int(manager.n_timesteps), list(manager.callbacks), dict(saved), manager)
 
 
 # ---------------------------------------------------------------------------------------------------------------------

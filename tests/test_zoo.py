@@ -473,6 +473,74 @@ def test_optimize_runs_two_trials_and_a_stored_trial_trains(tmp_path: Path) -> N
     assert model.policy.naf_net.batch_norm == params["batch_norm"]
 
 
+def test_optimize_samples_the_model_based_knobs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """
+    A file with MPC episodes, imagination rollouts and Algorithm 2's schedule: each trial samples the callbacks' knobs
+    and trains with them (the schedule's I and l included); --trial-id puts them back into the callbacks and schedule.
+    """
+    import optuna
+
+    config = write_config(
+        tmp_path,
+        TINY_REACHER + """\
+      imagination_schedule: [1, 2]
+      callback:
+        - sb3_naf.callbacks.MPCEpisodeCallback:
+            mpc_fraction: 0.5
+        - sb3_naf.callbacks.ImaginationRolloutCallback:
+            dynamics: "true"
+            rollout_length: 2
+            rollout_freq: 10
+""",
+    )
+    seen: list[dict[str, Any]] = []  # what each trained model got
+    learn = NAF.learn
+
+    def recording_learn(self: NAF, *args: Any, callback: Any = None, **kwargs: Any) -> Any:
+        items = callback if isinstance(callback, list) else getattr(callback, "callbacks", [callback])
+        found = {type(c).__name__: c for c in items}
+        seen.append(
+            {
+                "gradient_steps": self.gradient_steps,
+                "imagined_per_real": self.replay_buffer_kwargs.get("imagined_per_real"),
+                "mpc_fraction": found["MPCEpisodeCallback"].mpc_fraction,
+                "rollout_length": found["ImaginationRolloutCallback"].rollout_length,
+                "n_rollouts": found["ImaginationRolloutCallback"].n_rollouts,
+            }
+        )
+        return learn(self, *args, callback=callback, **kwargs)
+
+    monkeypatch.setattr(NAF, "learn", recording_learn)
+    storage = tmp_path / "mb.log"
+    env_id = "sb3_naf/Reacher3-v0"
+    common = ["--algo", "naf", "--env", env_id, "-conf", config, "--storage", str(storage), "--study-name", "mb",
+              "--seed", "0", "--num-threads", "1"]  # fmt: skip
+    train([*common, "-n", "100", "-optimize", "--n-trials", "2", "--n-jobs", "1", "--sampler", "random",
+           "--pruner", "none", "--eval-episodes", "1", "-f", str(tmp_path / "logs")])  # fmt: skip
+    study = optuna.load_study(
+        study_name="mb", storage=optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(storage)))
+    )
+    trials = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(trials) == 2 and len(seen) == 2
+    for trial, got in zip(trials, seen, strict=True):
+        p = trial.params
+        length = p["ImaginationRolloutCallback.rollout_length"]
+        assert got["mpc_fraction"] == p["MPCEpisodeCallback.mpc_fraction"]
+        assert (got["rollout_length"], got["n_rollouts"]) == (length, p["ImaginationRolloutCallback.n_rollouts"])
+        assert got["gradient_steps"] == p["gradient_steps"] * (1 + length) and got["imagined_per_real"] == length
+    # --trial-id 1: the knobs go back into the callbacks, I and l into the schedule (config.yml: what was trained)
+    seen.clear()
+    train([*common, "-n", "100", "--trial-id", "1", "--eval-freq", "-1", "-f", str(tmp_path / "train")])
+    p = study.trials[1].params
+    length = p["ImaginationRolloutCallback.rollout_length"]
+    assert seen[0]["mpc_fraction"] == p["MPCEpisodeCallback.mpc_fraction"] and seen[0]["rollout_length"] == length
+    assert seen[0]["gradient_steps"] == p["gradient_steps"] * (1 + length)
+    saved = yaml.load(saved_files(tmp_path / "train", env_id)["config"].read_text(), Loader=yaml.UnsafeLoader)
+    saved = dict(saved)
+    assert saved["imagination_schedule"] == {"updates_per_step": p["gradient_steps"], "rollout_length": length}
+    assert "gradient_steps" not in saved and not any("." in key for key in saved)
+
+
 def test_two_worker_processes_share_one_study(tmp_path: Path) -> None:
     """Two processes on one --storage (a journal file) complete one study: how tuning scales past one machine."""
     import optuna
