@@ -301,6 +301,21 @@ def test_termination_table() -> None:
     np.testing.assert_array_equal(rule(np.array([[0, 0.2, 0, 0], [0, -0.21, 0, 0], [np.nan, 0, 0, 0]])), [0, 1, 1])
 
 
+def test_the_papers_domains_never_terminate(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every sb3_naf/ domain (none overrides the base class's rule) gets never_terminates, and an ensemble builds."""
+    import sb3_naf.envs.peg as peg_module
+
+    domains = [env_id for env_id in gym.registry if env_id.startswith("sb3_naf/")]
+    assert {"sb3_naf/Peg-v0", "sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3FixedTarget-v0"} <= set(domains)
+    for env_id in domains:
+        assert observation_termination_fn(env_id) is never_terminates, env_id
+    EnsembleModel.from_env(gym.make("sb3_naf/Reacher3FixedTarget-v0"), **SMALL)
+    # a domain with a rule of its own is not assumed never to terminate
+    subclass = type("TerminatingPeg", (peg_module.PegEnv,), {"terminated": lambda self, next_states: next_states[:, 0] > 0})
+    monkeypatch.setattr(peg_module, "PegEnv", subclass)
+    assert observation_termination_fn("sb3_naf/Peg-v0") is None
+
+
 # ---------------------------------------------------------------------------------------------------------------------
 def test_fit_replay_buffer_unscales_actions() -> None:
     # Pendulum-v1 (actions in [-2, 2]), two envs, a buffer of 150 rows filled with 200: it has wrapped.

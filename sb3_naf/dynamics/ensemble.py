@@ -76,11 +76,34 @@ def _open_interval(values: np.ndarray, bounds: tuple[float, float]) -> np.ndarra
     return (bounds[0] < values) & (values < bounds[1])
 
 
+def _never_terminating_domain(env_id: str) -> bool:
+    """
+    :param env_id: a registered env id
+    :return: whether it is one of the paper's ``sb3_naf/`` domains whose class keeps the base class's termination rule
+        (never: the horizon truncates), e.g. ``sb3_naf/Peg-v0``, ``sb3_naf/Reacher3FixedTarget-v0``
+    """
+    if not env_id.startswith("sb3_naf/"):
+        return False
+    from sb3_naf.envs.base import NAFMujocoEnv
+
+    try:
+        entry_point = gym.spec(env_id).entry_point
+    except gym.error.Error:
+        return False
+    if not isinstance(entry_point, str):
+        cls = entry_point
+    else:
+        module, _, name = entry_point.partition(":")
+        cls = getattr(importlib.import_module(module), name)
+    return isinstance(cls, type) and issubclass(cls, NAFMujocoEnv) and cls.terminated is NAFMujocoEnv.terminated
+
+
 def observation_termination_fn(env_id: str, env_kwargs: dict[str, Any] | None = None) -> TerminationFn | None:
     """
     The termination rule of a registered env as a function of the next observation, or ``None`` if none is known.
 
-    Known: :data:`NEVER_TERMINATING_ENVS`, ``InvertedPendulum-v5``, ``Hopper-v5``, ``Walker2d-v5`` and ``Ant-v5``
+    Known: :data:`NEVER_TERMINATING_ENVS`, the paper's ``sb3_naf/`` domains (none terminates),
+    ``InvertedPendulum-v5``, ``Hopper-v5``, ``Walker2d-v5`` and ``Ant-v5``
     (with the env's ``healthy_*`` / ``terminate_when_unhealthy`` / ``exclude_current_positions_from_observation``
     kwargs). Two rules are read from the observation rather than the state: Hopper-v5 checks ``healthy_state_range``
     on the unclipped qvel while its observation clips qvel to [-10, 10] (so velocities beyond +-100 are not seen),
@@ -90,7 +113,7 @@ def observation_termination_fn(env_id: str, env_kwargs: dict[str, Any] | None = 
     :param env_kwargs: the kwargs the env was made with (``env.spec.kwargs``); missing ones take Gymnasium's defaults
     :return: next_obs (B, obs_dim) -> terminated (B,) bool
     """
-    if env_id in NEVER_TERMINATING_ENVS:
+    if env_id in NEVER_TERMINATING_ENVS or _never_terminating_domain(env_id):
         return never_terminates
     if env_id not in TERMINATION_KWARGS:
         return None
