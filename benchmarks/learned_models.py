@@ -110,10 +110,46 @@ def fit_and_step_timing(env_id: str, episodes: int, repeats: int) -> dict[str, A
     }
 
 
+def median_episodes(record: dict[str, Any] | None) -> float:
+    """
+    :param record: a variant's aggregate record (``episodes_to_naf_threshold``: per seed, nan when not reached)
+    :return: the median over all seeds of the episodes to plain NAF's threshold, a seed that did not reach it counted
+        as beyond the budget (inf): finite when more than half the seeds reached it
+    """
+    if not record or not record.get("episodes_to_naf_threshold"):
+        return float("nan")
+    episodes = np.asarray(record["episodes_to_naf_threshold"], dtype=float)
+    return float(np.median(np.where(np.isfinite(episodes), episodes, np.inf)))
+
+
 def speed_up(record_by_variant: dict[str, dict[str, Any]], variant: str) -> float:
-    """Plain NAF's median episodes to its threshold over ``variant``'s (nan when a seed did not reach it)."""
-    ratio = record_by_variant.get(variant, {}).get("ratio_to_naf_episodes")
-    return float("nan") if ratio is None or not np.isfinite(ratio) or ratio <= 0 else 1.0 / float(ratio)
+    """
+    Plain NAF's median episodes to its threshold over ``variant``'s, both medians over all seeds with a seed short of
+    the threshold counted as beyond the budget (:func:`median_episodes`); nan when either median is beyond it.
+    """
+    naf, other = median_episodes(record_by_variant.get("naf")), median_episodes(record_by_variant.get(variant))
+    return naf / other if np.isfinite(naf) and np.isfinite(other) and other > 0 else float("nan")
+
+
+SUMMARY_HEADER = ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
+
+
+def episodes_cell(episodes: float, budget_episodes: float) -> str:
+    """:return: the median episodes, ``> budget`` when beyond it"""
+    return f"> {budget_episodes:.0f}" if episodes == np.inf else f"{episodes:.0f}"
+
+
+def speed_up_cell(records: dict[str, dict[str, Any]], variant: str, value: float, budget_episodes: float) -> str:
+    """
+    :return: the speed-up, or where plain NAF's median seed did not reach its threshold within the budget while the
+        row's did, the lower bound ``> budget / row's median``
+    """
+    if np.isfinite(value):
+        return f"{value:.2f}"
+    naf, other = median_episodes(records.get("naf")), median_episodes(records.get(variant))
+    if naf == np.inf and np.isfinite(other) and other > 0:
+        return f"> {budget_episodes / other:.2f}"
+    return "nan"
 
 
 def main() -> None:
@@ -175,7 +211,16 @@ def main() -> None:
         tvlg_row = "naf_imr_tvlg_tau" if "naf_imr_tvlg_tau" in args.variants else "naf_imr_tvlg"
         true_speed_up, tvlg_speed_up = speed_up(records, true_row), speed_up(records, tvlg_row)
         recovered = (tvlg_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
-        summary.append([env_id, f"{true_speed_up:.2f}", f"{tvlg_speed_up:.2f}", f"{recovered:.2f}"])
+        budget_episodes = args.samples / gym.spec(env_id).max_episode_steps
+        summary.append(
+            [
+                env_id,
+                episodes_cell(median_episodes(records.get("naf")), budget_episodes),
+                speed_up_cell(records, true_row, true_speed_up, budget_episodes),
+                speed_up_cell(records, tvlg_row, tvlg_speed_up, budget_episodes),
+                f"{recovered:.2f}",
+            ]
+        )
         with open(os.path.join(args.out, env_args.tag + ".md")) as file:
             table = file.read().split("\n\n")
         sections.append((env_id, env_args.tag, next((part for part in table if part.startswith("| run")), "")))
@@ -198,10 +243,11 @@ def main() -> None:
             "episode. Evaluation: the greedy NAF policy every "
             f"{args.eval_every} real samples on {args.eval_episodes} episodes. Columns as in acceleration.md.\n\n"
         )
-        file.write("Speed-up over plain NAF in real episodes to plain NAF's threshold (median over seeds; nan: a seed ")
-        file.write("did not reach it), and the share of the true-model speed-up that TVLG imagination recovers ")
-        file.write("(target: >= 0.5 on at least two of the three tasks):\n\n")
-        file.write(markdown_table(["env", "ImR (true)", "ImR (TVLG)", "recovered"], summary) + "\n\n")
+        file.write("Speed-up over plain NAF in real episodes to plain NAF's threshold (medians over all seeds, a seed ")
+        file.write("that did not reach the threshold counted as beyond the budget; nan: the median seed of NAF or of the ")
+        file.write("row did not reach it), and the share of the true-model speed-up that TVLG imagination recovers ")
+        file.write("(target: >= 0.5 on at least two of the three tasks; nan where the true model gives no speed-up):\n\n")
+        file.write(markdown_table(SUMMARY_HEADER, summary) + "\n\n")
         for env_id, tag, table in sections:
             file.write(f"## {env_id}\n\n{table}\n\n![]({tag}.png)\n\n")
         if timing:
@@ -222,7 +268,7 @@ def main() -> None:
             file.write(markdown_table(header, rows) + "\n")
         if args.note:
             file.write(f"\n{args.note}\n")
-    print(markdown_table(["env", "ImR (true)", "ImR (TVLG)", "recovered"], summary))
+    print(markdown_table(SUMMARY_HEADER, summary))
 
 
 if __name__ == "__main__":

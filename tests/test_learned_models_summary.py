@@ -1,0 +1,32 @@
+"""benchmarks/learned_models.py's target check: medians over all seeds, a seed short of the threshold beyond the budget."""
+
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import learned_models
+
+
+def record(*episodes: float) -> dict:
+    return {"episodes_to_naf_threshold": list(episodes)}
+
+
+def test_median_counts_unreached_seeds_as_beyond_the_budget() -> None:
+    assert learned_models.median_episodes(record(10, 30, 20)) == 20
+    assert learned_models.median_episodes(record(10, math.nan, 20)) == 20  # the median seed reached it
+    assert learned_models.median_episodes(record(10, math.nan, math.nan)) == math.inf
+    assert math.isnan(learned_models.median_episodes(None))
+
+
+def test_speed_up_and_its_lower_bound() -> None:
+    records = {"naf": record(30, math.nan, 40), "true": record(10, 20, 30), "tvlg": record(math.nan, 25, math.nan)}
+    assert learned_models.speed_up(records, "true") == 2.0  # 40 / 20
+    assert math.isnan(learned_models.speed_up(records, "tvlg"))  # its median seed did not reach it
+    assert learned_models.speed_up_cell(records, "true", 2.0, 40) == "2.00"
+    assert learned_models.speed_up_cell(records, "tvlg", math.nan, 40) == "nan"
+    slow_naf = {"naf": record(math.nan, math.nan, 30), "true": record(10, 20, 30)}
+    assert math.isnan(learned_models.speed_up(slow_naf, "true"))
+    assert learned_models.speed_up_cell(slow_naf, "true", math.nan, 40) == "> 2.00"  # NAF's median beyond 40 episodes
+    assert learned_models.episodes_cell(math.inf, 40) == "> 40"
