@@ -51,9 +51,10 @@ benchmarks: $(STAMP)
 	$(PY) benchmarks/mpc.py
 	$(PY) benchmarks/mpc_mixing.py --samples 30000 --mpc-noise 0 0.02 --threshold -4.5
 	$(PY) benchmarks/learning.py --algos naf naf_nopenalty naf_lr1e2 naf_lr1e2_nopenalty --tag mu_penalty --reference naf
-	$(PY) benchmarks/acceleration.py --variants naf naf_mpc0.5 naf_imr naf_imr_tau naf_imr_mpc0.5 naf_imr_mpc1 naf_imr_ensemble td3_imr --samples 10000 --baseline-samples 30000 --threshold -5
+	$(PY) benchmarks/acceleration.py --variants naf naf_mpc0.5 naf_imr naf_imr_tau naf_imr_mpc0.5 naf_imr_mpc1 naf_imr_mpc1_tau naf_imr_ensemble td3_imr --samples 10000 --baseline-samples 30000 --threshold -5
 	$(PY) benchmarks/acceleration.py --env sb3_naf/Canada2d-v0 --tag acceleration_canada2d --variants naf naf_imr_tau naf_imr_mpc0.5_tau --samples 10000 --baseline-samples 50000
-	$(PY) benchmarks/learned_models.py --envs sb3_naf/Peg-v0 --variants naf naf_imr_tvlg_tau naf_ilqg0.5 naf_imr_tvlg_ilqg0.5_tau naf_imr_tau --samples 4000 --eval-every 500
+	$(PY) benchmarks/learned_models.py --samples 4000 --eval-every 500
+	$(PY) benchmarks/learning.py --envs sb3_naf/CartpoleSwingup-v0 sb3_naf/Reacher3-v0 sb3_naf/Peg-v0 --algos naf ddpg td3 sac --tag table1 --timesteps 10000 --eval-freq 1000 --eval-episodes 10
 	$(PY) benchmarks/report.py
 
 # benchmarks/results/README.md from every result file (the paper's Table 1 / Table 2 forms, IQM, how to replicate)

@@ -47,7 +47,7 @@ BASELINES = ("ddpg", "td3", "sac")
 TABLE1_ENVS = ("sb3_naf/CartpoleSwingup-v0", "sb3_naf/Reacher3-v0", "sb3_naf/Peg-v0")
 TABLE1_COMMAND = (
     "python benchmarks/learning.py --envs sb3_naf/CartpoleSwingup-v0 sb3_naf/Reacher3-v0 sb3_naf/Peg-v0 "
-    "--algos naf ddpg td3 sac"
+    "--algos naf ddpg td3 sac --tag table1 --timesteps 10000 --eval-freq 1000 --eval-episodes 10"
 )
 
 #: The main paper's Table 1 (best return / episodes to within 5% of the best, NAF vs DDPG) is not in the repository
