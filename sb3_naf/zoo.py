@@ -53,7 +53,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_naf import NAF
-from sb3_naf.common.buffers import paper_schedule
+from sb3_naf.common.buffers import ImaginationReplayBuffer, paper_schedule
 from sb3_naf.common.noise import PrecisionOUNoise
 
 #: name of the algorithm in rl-zoo3 (``--algo naf``)
@@ -648,7 +648,7 @@ def _parsed_schedule(hyperparams: Mapping[str, Any]) -> tuple[int, int, int] | N
     """
     kwargs = hyperparams.get("replay_buffer_kwargs") or {}
     buffer_class = hyperparams.get("replay_buffer_class")
-    if not (isinstance(buffer_class, type) and buffer_class.__name__ == "ImaginationReplayBuffer"):
+    if not (isinstance(buffer_class, type) and issubclass(buffer_class, ImaginationReplayBuffer)):
         return None
     if kwargs.get("real_ratio") is not None or "imagined_per_real" not in kwargs:
         return None  # MBPO-style mixed minibatches: no I / l schedule
