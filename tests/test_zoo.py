@@ -445,7 +445,7 @@ def optimize_command(tmp_path: Path, storage: Path, n_trials: int) -> list[str]:
     return [
         "--algo", "naf", "--env", "Pendulum-v1", "-n", "200", "-optimize", "--n-trials", str(n_trials), "--n-jobs", "1",
         "--sampler", "random", "--pruner", "none", "--eval-episodes", "1", "-f", str(tmp_path / "logs"),
-        "--storage", str(storage), "--study-name", "naf-study", "--seed", "0",
+        "--storage", str(storage), "--study-name", "naf-study", "--seed", "0", "--num-threads", "1",
     ]  # fmt: skip
 
 
@@ -550,7 +550,12 @@ def test_two_worker_processes_share_one_study(tmp_path: Path) -> None:
     workers = [
         subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for _ in range(2)
     ]
-    outputs = [worker.communicate(timeout=300)[0] for worker in workers]
+    try:
+        outputs = [worker.communicate(timeout=300)[0] for worker in workers]
+    finally:
+        for worker in workers:  # never leave a worker running past a failed test
+            if worker.poll() is None:
+                worker.kill()
     assert all(worker.returncode == 0 for worker in workers), outputs
     study = optuna.load_study(
         study_name="naf-study",
