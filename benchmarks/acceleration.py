@@ -67,6 +67,9 @@ VARIANTS = (
     "naf_imr_tvlg_tau",
     "naf_imr_tvlg_ilqg0.5_tau",
     "naf_imr_ensemble_tau",
+    # shorter imagination rollouts from the TVLG model (learned_models.md: its l = 10 row recovered too little)
+    "naf_imr_tvlg_tau_l1",
+    "naf_imr_tvlg_tau_l3",
 )
 LABELS = {
     "naf": "NAF",
@@ -85,13 +88,21 @@ LABELS = {
     "naf_imr_tvlg_tau": "NAF + ImR (TVLG), target rate per real step",
     "naf_imr_tvlg_ilqg0.5_tau": "NAF + ImR + iLQG-0.5 (TVLG), target rate per real step",
     "naf_imr_ensemble_tau": "NAF + ImR (ensemble), target rate per real step",
+    "naf_imr_tvlg_tau_l1": "NAF + ImR (TVLG, l = 1), target rate per real step",
+    "naf_imr_tvlg_tau_l3": "NAF + ImR (TVLG, l = 3), target rate per real step",
 }
+
+
+def rollout_length(variant: str, default: int) -> int:
+    """:return: the variant's imagination rollout length l: its ``_l<N>`` suffix, else ``default`` (--rollout-length)"""
+    last = variant.split("_")[-1]
+    return int(last[1:]) if last.startswith("l") and last[1:].isdigit() else default
 
 
 def parse(variant: str) -> tuple[str, str | None, float, float]:
     """
     :return: (algo, imagination dynamics or None, MPC fraction, iLQG fraction): ``<algo>[_imr[_ensemble|_tvlg]]``
-        ``[_mpc<x>][_ilqg<x>][_tau]``
+        ``[_mpc<x>][_ilqg<x>][_tau][_l<N>]`` (``_l<N>``: :func:`rollout_length`)
     """
     algo = variant.split("_")[0]
     dynamics = None
@@ -119,8 +130,9 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if os.path.exists(path):
         return path  # resume: finished earlier
     algo, dynamics, fraction, ilqg_fraction = parse(variant)
-    tau = 0.005 if variant.endswith("_tau") else None  # NAF's and TD3's default tau
-    overrides = paper_schedule(1, args.rollout_length, tau=tau) if dynamics else {}
+    tau = 0.005 if "tau" in variant.split("_") else None  # NAF's and TD3's default tau
+    length = rollout_length(variant, args.rollout_length)
+    overrides = paper_schedule(1, length, tau=tau) if dynamics else {}
     experiment = build_experiment(algo, env_id, seed, **overrides)
     model = experiment.model
     callbacks: list[Any] = list(experiment.callbacks)  # the file's callback: entries (none in the packaged files)
@@ -143,7 +155,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if dynamics is not None:
         model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(gym.make(env_id))
         imagination = ImaginationRolloutCallback(
-            model_arg, rollout_length=args.rollout_length, n_rollouts=args.rollout_length, rollout_freq=args.rollout_length
+            model_arg, rollout_length=length, n_rollouts=length, rollout_freq=length
         )
         callbacks.append(imagination)
     eval_env = make_eval_env(experiment, seed + 20_000)

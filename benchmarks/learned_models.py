@@ -131,7 +131,23 @@ def speed_up(record_by_variant: dict[str, dict[str, Any]], variant: str) -> floa
     return naf / other if np.isfinite(naf) and np.isfinite(other) and other > 0 else float("nan")
 
 
-SUMMARY_HEADER = ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
+def tvlg_rows(variants: list[str], default_length: int = 10) -> list[str]:
+    """
+    :param default_length: the rollout length of the rows without an ``_l<N>`` suffix (--rollout-length)
+    :return: the ImR-from-TVLG rows of the summary (no iLQG episodes), the ``_tau`` forms where run, shortest
+        rollouts first
+    """
+    rows = [v for v in variants if v.startswith("naf_imr_tvlg") and "ilqg" not in v]
+    tau_rows = [v for v in rows if "tau" in v.split("_")]
+    return sorted(tau_rows or rows, key=lambda v: acceleration.rollout_length(v, default_length))
+
+
+def summary_header(tvlg_variants: list[str], default_length: int) -> list[str]:
+    """:return: the summary table's header: plain NAF's median episodes, then each row's speed-up (and the share)"""
+    header = ["env", "NAF: median episodes", f"ImR (true), l = {default_length}"]
+    for variant in tvlg_variants:
+        header += [f"ImR (TVLG), l = {acceleration.rollout_length(variant, default_length)}", "recovered"]
+    return header
 
 
 def episodes_cell(episodes: float, budget_episodes: float) -> str:
@@ -186,6 +202,8 @@ def main() -> None:
         grid = [(env_id, variant, seed, args.samples, run_args) for env_id, variant, seed in jobs]
         run_grid("acceleration", "run_one", grid, paths, args.jobs, args.ray_address)
     sections, summary = [], []
+    tvlg_variants = tvlg_rows(args.variants, args.rollout_length)
+    header = summary_header(tvlg_variants, args.rollout_length)
     for env_id in args.envs:
         env_args = argparse.Namespace(
             env=env_id,
@@ -208,19 +226,18 @@ def main() -> None:
         with open(os.path.join(args.out, env_args.tag + ".json")) as file:
             records = {r["variant"]: r for r in json.load(file)["results"]}
         true_row = "naf_imr_tau" if "naf_imr_tau" in args.variants else "naf_imr"
-        tvlg_row = "naf_imr_tvlg_tau" if "naf_imr_tvlg_tau" in args.variants else "naf_imr_tvlg"
-        true_speed_up, tvlg_speed_up = speed_up(records, true_row), speed_up(records, tvlg_row)
-        recovered = (tvlg_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
+        true_speed_up = speed_up(records, true_row)
         budget_episodes = args.samples / gym.spec(env_id).max_episode_steps
-        summary.append(
-            [
-                env_id,
-                episodes_cell(median_episodes(records.get("naf")), budget_episodes),
-                speed_up_cell(records, true_row, true_speed_up, budget_episodes),
-                speed_up_cell(records, tvlg_row, tvlg_speed_up, budget_episodes),
-                f"{recovered:.2f}",
-            ]
-        )
+        line = [
+            env_id,
+            episodes_cell(median_episodes(records.get("naf")), budget_episodes),
+            speed_up_cell(records, true_row, true_speed_up, budget_episodes),
+        ]
+        for tvlg_row in tvlg_variants:
+            tvlg_speed_up = speed_up(records, tvlg_row)
+            recovered = (tvlg_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
+            line += [speed_up_cell(records, tvlg_row, tvlg_speed_up, budget_episodes), f"{recovered:.2f}"]
+        summary.append(line)
         with open(os.path.join(args.out, env_args.tag + ".md")) as file:
             table = file.read().split("\n\n")
         sections.append((env_id, env_args.tag, next((part for part in table if part.startswith("| run")), "")))
@@ -229,7 +246,7 @@ def main() -> None:
     meta["machine"]["workers"] = args.jobs
     write_json(
         os.path.join(args.out, args.tag + ".json"),
-        {"meta": meta, "settings": vars(args), "speed_up": summary, "timing": timing},
+        {"meta": meta, "settings": vars(args), "speed_up_header": header, "speed_up": summary, "timing": timing},
     )
     with open(os.path.join(args.out, args.tag + ".md"), "w") as file:
         file.write("# Learned local models (Algorithm 2 without the simulator; the paper's Table 2 form)\n\n")
@@ -237,7 +254,8 @@ def main() -> None:
         file.write(
             f"Real samples per run: {args.samples}, every real step counted (the iLQG episodes' included). ImR: "
             f"l = {args.rollout_length}, Algorithm 2's schedule (1 real + {args.rollout_length} imagined minibatch "
-            "updates per real step; rows marked 'target rate per real step': tau = 0.005 / (1 + l)). TVLG: refitted "
+            "updates per real step; rows marked 'target rate per real step': tau = 0.005 / (1 + l); rows marked "
+            "'l = N' roll N steps, N rollouts every N real steps, 1 + N updates per real step). TVLG: refitted "
             "every 5 real episodes on the last 10 (global NIW prior, the env's observation reward or a quadratic "
             "reward fit), one KL-iLQG step per refit; iLQG-0.5: one episode of the linear-Gaussian controller per NAF "
             "episode. Evaluation: the greedy NAF policy every "
@@ -247,7 +265,7 @@ def main() -> None:
         file.write("that did not reach the threshold counted as beyond the budget; nan: the median seed of NAF or of the ")
         file.write("row did not reach it), and the share of the true-model speed-up that TVLG imagination recovers ")
         file.write("(target: >= 0.5 on at least two of the three tasks; nan where the true model gives no speed-up):\n\n")
-        file.write(markdown_table(SUMMARY_HEADER, summary) + "\n\n")
+        file.write(markdown_table(header, summary) + "\n\n")
         for env_id, tag, table in sections:
             file.write(f"## {env_id}\n\n{table}\n\n![]({tag}.png)\n\n")
         if timing:
@@ -268,7 +286,7 @@ def main() -> None:
             file.write(markdown_table(header, rows) + "\n")
         if args.note:
             file.write(f"\n{args.note}\n")
-    print(markdown_table(SUMMARY_HEADER, summary))
+    print(markdown_table(header, summary))
 
 
 if __name__ == "__main__":

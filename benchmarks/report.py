@@ -1112,7 +1112,8 @@ def table2_section(sets: list[ResultSet], results_dir: str) -> str:
         lines += ["No acceleration-style result set found.", ""]
     summary = next((entry for entry in sets if entry.tag == "learned_models" and entry.data), None)
     if summary and summary.data and summary.data.get("speed_up"):
-        header = ["env", "speed-up ImR (true)", "speed-up ImR (TVLG)", "share of the true-model speed-up recovered"]
+        # the header learned_models.py wrote (older files: its five columns then)
+        header = summary.data.get("speed_up_header") or ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
         lines += [
             "Learned local models (`learned_models.json`), speed-up over plain NAF in real episodes to its threshold:",
             "",

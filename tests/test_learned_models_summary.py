@@ -30,3 +30,17 @@ def test_speed_up_and_its_lower_bound() -> None:
     assert math.isnan(learned_models.speed_up(slow_naf, "true"))
     assert learned_models.speed_up_cell(slow_naf, "true", math.nan, 40) == "> 2.00"  # NAF's median beyond 40 episodes
     assert learned_models.episodes_cell(math.inf, 40) == "> 40"
+
+
+def test_rollout_length_suffix_and_the_tvlg_rows() -> None:
+    import acceleration
+
+    assert acceleration.rollout_length("naf_imr_tvlg_tau_l3", 10) == 3
+    assert acceleration.rollout_length("naf_imr_tvlg_tau", 10) == 10
+    assert acceleration.rollout_length("naf_ilqg0.5", 10) == 10  # "ilqg0.5" is no length
+    assert acceleration.parse("naf_imr_tvlg_tau_l1") == ("naf", "tvlg", 0.0, 0.0)
+    variants = ["naf", "naf_imr_tvlg", "naf_imr_tvlg_tau_l3", "naf_imr_tvlg_ilqg0.5_tau", "naf_imr_tvlg_tau", "naf_imr_tau"]
+    assert learned_models.tvlg_rows(variants) == ["naf_imr_tvlg_tau_l3", "naf_imr_tvlg_tau"]  # l = 3 before l = 10
+    assert learned_models.tvlg_rows(["naf", "naf_imr_tvlg"]) == ["naf_imr_tvlg"]
+    header = learned_models.summary_header(["naf_imr_tvlg_tau_l3", "naf_imr_tvlg_tau"], 10)
+    assert header[2:] == ["ImR (true), l = 10", "ImR (TVLG), l = 3", "recovered", "ImR (TVLG), l = 10", "recovered"]
