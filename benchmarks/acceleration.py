@@ -154,9 +154,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     imagination = None
     if dynamics is not None:
         model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(gym.make(env_id))
-        imagination = ImaginationRolloutCallback(
-            model_arg, rollout_length=length, n_rollouts=length, rollout_freq=length
-        )
+        imagination = ImaginationRolloutCallback(model_arg, rollout_length=length, n_rollouts=length, rollout_freq=length)
         callbacks.append(imagination)
     eval_env = make_eval_env(experiment, seed + 20_000)
     rows: list[dict[str, Any]] = []
@@ -250,7 +248,14 @@ def imagination_speed(env_id: str, n_starts: int, length: int, repeats: int) -> 
     for _ in range(repeats):
         mj_rollout.rollout(model.model, data, full, controls)
     raw_s = (time.perf_counter() - t0) / repeats
-    path = "batched (state functions)" if hasattr(env.unwrapped, "observation_from_state") else "exact env.step replay"
+    from sb3_naf.dynamics.env_steps import exact_step_function
+
+    if hasattr(env.unwrapped, "observation_from_state"):
+        path = "batched (state functions)"
+    elif exact_step_function(env.unwrapped) is not None:
+        path = "exact replay, batched replica of step (mj_step per rollout)"
+    else:
+        path = "exact replay, the env's own step per rollout"
     return {
         "env": env_id,
         "path": path,

@@ -1113,7 +1113,8 @@ def table2_section(sets: list[ResultSet], results_dir: str) -> str:
     summary = next((entry for entry in sets if entry.tag == "learned_models" and entry.data), None)
     if summary and summary.data and summary.data.get("speed_up"):
         # the header learned_models.py wrote (older files: its five columns then)
-        header = summary.data.get("speed_up_header") or ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
+        old_header = ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
+        header = summary.data.get("speed_up_header") or old_header
         lines += [
             "Learned local models (`learned_models.json`), speed-up over plain NAF in real episodes to its threshold:",
             "",

@@ -49,11 +49,12 @@ def replay_policy(actions: np.ndarray, starts: list[int]):
     return policy
 
 
-@pytest.mark.parametrize("env_id", ["Reacher-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
+@pytest.mark.parametrize("env_id", ["Reacher-v5", "HalfCheetah-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
 def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
     """From recorded states (after a reset and after steps), replaying the real actions in imagination gives the
     real observations, rewards and terminations to 1e-10 (Reacher-v5's reward reads body positions left by the
-    previous RK4 step, outside the state vector: the model replays that step first)."""
+    previous RK4 step, outside the state vector: the model replays that step first). Reacher-v5 steps through its
+    batched replica (env_steps.py), HalfCheetah-v5 through its own step, the sb3_naf/ domains in mujoco.rollout."""
     env = gym.make(env_id)
     model = MujocoModel(env)
     obs, records, actions, rewards, terminated = real_trajectory(env, model, 30, seed=3)
@@ -72,6 +73,49 @@ def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
         np.testing.assert_allclose(rollouts.next_observations[i], obs[s + 1 : s + 1 + length], rtol=0, atol=1e-10)
         np.testing.assert_allclose(rollouts.rewards[i], rewards[s : s + length], rtol=0, atol=1e-10)
         np.testing.assert_array_equal(rollouts.terminated[i], terminated[s : s + length])
+
+
+@pytest.mark.parametrize("action_dtype", [np.float32, np.float64])
+def test_reacher_replica_steps_as_the_env_does(action_dtype: type) -> None:
+    """Reacher-v5's batched replica of step against the env's own step from the same MjData, over 40 steps of 3
+    rollouts: same data afterwards, observations and rewards to 1e-12 (the control cost in the action's dtype)."""
+    from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
+
+    from sb3_naf.dynamics.env_steps import exact_step_function
+
+    env = gym.make("Reacher-v5").unwrapped
+    replica = exact_step_function(env)
+    assert replica is not None
+    rng = np.random.default_rng(0)
+    datas, own = [], env.data
+    for seed in range(3):
+        env.reset(seed=seed)
+        datas.append(mujoco_copy(env))
+    twins = [mujoco_copy(env, data) for data in datas]
+    for _ in range(40):
+        actions = rng.uniform(-1.5, 1.5, size=(3, 2)).astype(action_dtype)  # beyond ctrlrange too: MuJoCo clamps
+        obs, rewards, terminated = replica(datas, actions)
+        for i, twin in enumerate(twins):
+            env.data = twin
+            o, r, term, _, _ = env.step(actions[i])
+            np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
+            assert abs(rewards[i] - r) < 1e-12 and terminated[i] == term
+            np.testing.assert_array_equal(datas[i].qpos, twin.qpos)
+            np.testing.assert_array_equal(datas[i].qvel, twin.qvel)
+    env.data = own
+
+    class CustomReacher(ReacherEnv):  # a subclass may change step: no replica, the env's own step is used
+        pass
+
+    assert exact_step_function(CustomReacher()) is None
+    assert exact_step_function(gym.make("HalfCheetah-v5").unwrapped) is None
+
+
+def mujoco_copy(env, data=None):
+    """A new MjData holding a copy of ``data`` (default: the env's)."""
+    import copy
+
+    return copy.copy(data if data is not None else env.data)
 
 
 def naf_with_imagination(env, seed: int = 0, schedule: dict | None = None, **callback_kwargs):

@@ -24,6 +24,7 @@ from sb3_naf.dynamics.base import (
     StepResult,
     closed_loop_rollouts,
 )
+from sb3_naf.dynamics.env_steps import exact_step_function
 from sb3_naf.dynamics.rewards import StateRewardFn, TerminationFn, state_reward_functions
 
 #: The state layout: what ``mujoco.rollout`` carries between steps (time, qpos, qvel, act, plugin state).
@@ -507,10 +508,12 @@ class MujocoModel(DynamicsModel):
 
         - The ``sb3_naf/`` domains (observation, reward and termination are functions of the state): all ``m``
           rollouts advance in one batched ``mujoco.rollout`` call per step, from the recorded states.
-        - Any other MuJoCo env (Gymnasium's v5 envs): each rollout steps a private copy of the env with the env's own
-          ``step`` on its own MjData, first put into the real env's condition by replaying the recorded previous step
-          (quantities outside the state vector, such as Reacher-v5's body positions that its reward reads before
-          simulating, are then the real env's too); the replayed observation is checked against the recorded one.
+        - Any other MuJoCo env (Gymnasium's v5 envs): each rollout has its own MjData, first put into the real env's
+          condition by replaying the recorded previous step (quantities outside the state vector, such as the body
+          positions of the last RK4 stage that Reacher-v5's observation and reward read, are then the real env's
+          too); the replayed observation is checked against the recorded one. The MjDatas are stepped by the env's
+          batched replica of ``step`` where ``sb3_naf.dynamics.env_steps`` has one (Reacher-v5), else by a private
+          copy of the env with its own ``step``, one MjData at a time.
 
         The env's pure wrappers (``RescaleAction``, ``TransformObservation``, ``TransformReward`` families) are applied
         as the training env applies them; others are refused.
@@ -572,20 +575,41 @@ class MujocoModel(DynamicsModel):
             raise ValueError("MujocoModel.imagine needs previous_records and previous_actions for starts after a step")
         own_data = private.data
         dtype = self.wrapped_env.action_space.dtype
+        replica = exact_step_function(self.env)
+
+        def simulate(idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            """One env step of MjDatas ``idx`` with ``actions`` (wrapped env units): (obs, rewards, terminated)."""
+            # in the action space's dtype, as SB3 steps the env (Reacher-v5's control cost is computed in it), then
+            # in what the action wrappers make of it
+            sim_actions = np.asarray(actions).astype(dtype)
+            if not transforms.identity:
+                sim_actions = np.stack([np.asarray(transforms.action_to_simulator(a)) for a in sim_actions])
+            if replica is not None:  # the env's step replicated over all rollouts (env_steps.py)
+                next_obs, rewards, terminated = replica([datas[i] for i in idx.tolist()], sim_actions)
+            else:
+                steps = []
+                for j, i in enumerate(idx.tolist()):
+                    private.data = datas[i]
+                    steps.append(private.step(sim_actions[j])[:3])
+                next_obs = np.stack([np.asarray(o, dtype=np.float64) for o, _, _ in steps])
+                rewards = np.array([r for _, r, _ in steps], dtype=np.float64)
+                terminated = np.array([t for _, _, t in steps], dtype=bool)
+            if not transforms.identity:
+                next_obs = np.stack([transforms.observation_from_simulator(o) for o in next_obs])
+                rewards = np.array([transforms.reward_from_simulator(r) for r in rewards])
+            return next_obs, rewards, terminated
+
         try:
-            for i in range(m):
-                # Put MjData i into the real env's condition after the step that produced observation i.
-                data = datas[i]
-                if is_reset[i]:  # a reset sets the state and runs mj_forward (MujocoEnv.set_state)
-                    mujoco.mj_setState(self.model, data, records[i], RECORD_SPEC)
-                    mujoco.mj_forward(self.model, data)
-                    continue
-                mujoco.mj_setState(self.model, data, starts.previous_records[i], RECORD_SPEC)  # type: ignore[index]
-                private.data = data
-                previous_action = np.asarray(starts.previous_actions[i], dtype=dtype)  # type: ignore[index]
-                replayed, *_ = private.step(transforms.action_to_simulator(previous_action))
-                replayed = transforms.observation_from_simulator(replayed)
-                if not np.allclose(replayed, obs[i], rtol=1e-6, atol=1e-6):
+            # Put each MjData into the real env's condition after the step that produced its start observation.
+            for i in np.flatnonzero(is_reset):  # a reset sets the state and runs mj_forward (MujocoEnv.set_state)
+                mujoco.mj_setState(self.model, datas[i], records[i], RECORD_SPEC)
+                mujoco.mj_forward(self.model, datas[i])
+            after_step = np.flatnonzero(~is_reset)
+            if len(after_step):
+                for i in after_step:
+                    mujoco.mj_setState(self.model, datas[i], starts.previous_records[i], RECORD_SPEC)  # type: ignore[index]
+                replayed, _, _ = simulate(after_step, np.asarray(starts.previous_actions)[after_step])  # type: ignore[index]
+                if not np.allclose(replayed, obs[after_step], rtol=1e-6, atol=1e-6):
                     raise ValueError(
                         f"Replaying the recorded step of {type(self.env).__name__} does not reproduce the recorded "
                         "observation: the env has state outside MuJoCo's (randomness or Python attributes in step), so "
@@ -594,14 +618,7 @@ class MujocoModel(DynamicsModel):
 
             def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
                 # each rollout's MjData carries its simulator state (states here are unused placeholders)
-                next_obs = np.empty((len(idx), *obs.shape[1:]))
-                rewards, terminated = np.empty(len(idx)), np.zeros(len(idx), dtype=bool)
-                for j, i in enumerate(idx.tolist()):
-                    private.data = datas[i]
-                    # in the action space's dtype, as SB3 steps the env (Reacher-v5's control cost is computed in it)
-                    o, r, term, _, _ = private.step(transforms.action_to_simulator(actions[j].astype(dtype)))
-                    next_obs[j] = transforms.observation_from_simulator(o)
-                    rewards[j], terminated[j] = transforms.reward_from_simulator(r), term
+                next_obs, rewards, terminated = simulate(idx, actions)
                 return next_obs, StepResult(states, rewards, terminated)
 
             out = closed_loop_rollouts(obs, np.zeros((m, 1)), policy, length, self.action_dim, step)
