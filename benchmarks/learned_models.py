@@ -1,7 +1,7 @@
 """
 Algorithm 2 with learned local models, the paper's Table 2 form on its fixed-start tasks: NAF, NAF + ImR (TVLG),
 NAF + iLQG-0.5 (TVLG), NAF + ImR + iLQG-0.5 (TVLG), NAF + ImR (ensemble) and NAF + ImR (true model) as the best case,
-at equal budgets of real env samples (the iLQG episodes' steps counted). The runs are benchmarks/acceleration.py's
+and ImR (TVLG) with shorter rollouts (l = 3, l = 1: the ``_l<N>`` variants), at equal budgets of real env samples (the iLQG episodes' steps counted). The runs are benchmarks/acceleration.py's
 (same code, same per-run CSVs, resumable); this script runs them for several envs, aggregates each env's table and
 plot (``learned_models_<env>.{md,csv,json,png}``), and writes ``learned_models.md`` with all tables, the target check
 (ImR with TVLG recovers at least half of the true-model speed-up over plain NAF) and a timing table: one TVLG fit +
@@ -39,6 +39,9 @@ VARIANTS = (
     "naf_imr_tvlg_ilqg0.5_tau",
     "naf_imr_ensemble_tau",
     "naf_imr_tau",
+    # ImR from TVLG with shorter rollouts (less compounding of the linearisation error): l = 3 and l = 1
+    "naf_imr_tvlg_tau_l3",
+    "naf_imr_tvlg_tau_l1",
 )
 
 
@@ -282,8 +285,8 @@ def main() -> None:
                 ]
                 for t in timing
             ]
-            header = ["env", "T", "episodes", "TVLG fit ms", "KL-iLQG step ms", "true-model iLQG iteration ms", "ratio"]
-            file.write(markdown_table(header, rows) + "\n")
+            timing_header = ["env", "T", "episodes", "TVLG fit ms", "KL-iLQG step ms", "true-model iLQG iteration ms", "ratio"]
+            file.write(markdown_table(timing_header, rows) + "\n")
         if args.note:
             file.write(f"\n{args.note}\n")
     print(markdown_table(header, summary))
