@@ -1,9 +1,10 @@
 """
 Algorithm 2 with learned local models, the paper's Table 2 form on its fixed-start tasks: NAF, NAF + ImR (TVLG),
 NAF + iLQG-0.5 (TVLG), NAF + ImR + iLQG-0.5 (TVLG), NAF + ImR (ensemble) and NAF + ImR (true model) as the best case,
-and ImR (TVLG) with shorter rollouts (l = 3, l = 1: the ``_l<N>`` variants), at equal budgets of real env samples (the iLQG episodes' steps counted). The runs are benchmarks/acceleration.py's
-(same code, same per-run CSVs, resumable); this script runs them for several envs, aggregates each env's table and
-plot (``learned_models_<env>.{md,csv,json,png}``), and writes ``learned_models.md`` with all tables, the target check
+and ImR (TVLG) with shorter rollouts (l = 3, l = 1: the ``_l<N>`` variants), at equal budgets of real env samples
+(the iLQG episodes' steps counted). The runs are benchmarks/acceleration.py's (same code, same per-run CSVs,
+resumable); this script runs them for several envs, aggregates each env's table and plot
+(``learned_models_<env>.{md,csv,json,png}``), and writes ``learned_models.md`` with all tables, the target check
 (ImR with TVLG recovers at least half of the true-model speed-up over plain NAF) and a timing table: one TVLG fit +
 one KL-iLQG step (T = the env's horizon) against one true-model iLQG iteration (MujocoModel, the same T), one thread.
 

@@ -214,10 +214,11 @@ DIFFERENCES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ),
     (
         "Algorithm 2's schedule with I = 1 in the benchmarks: per real step 1 update on a real and l = 10 on imagined "
-        "minibatches (gradient_steps = 11), cycled by the buffer; the paper's I = 5 would be 5 + 50.",
+        "minibatches (gradient_steps = 11), cycled by the buffer; the paper's I = 5 would be 5 + 50. The learned_models "
+        "rows marked l = 3 / l = 1 (not in the paper) use 1 + l updates per real step.",
         (
             ("sb3_naf/common/buffers.py", '"gradient_steps": updates_per_step * (1 + rollout_length)'),
-            ("benchmarks/acceleration.py", "paper_schedule(1, args.rollout_length, tau=tau)"),
+            ("benchmarks/acceleration.py", "paper_schedule(1, length, tau=tau)"),
         ),
     ),
     (
