@@ -78,7 +78,8 @@ def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
 @pytest.mark.parametrize("action_dtype", [np.float32, np.float64])
 def test_reacher_replica_steps_as_the_env_does(action_dtype: type) -> None:
     """Reacher-v5's batched replica of step against the env's own step from the same MjData, over 40 steps of 3
-    rollouts: same data afterwards, observations and rewards to 1e-12 (the control cost in the action's dtype)."""
+    rollouts: same data afterwards, the same observations and rewards bit for bit (the control cost in the action's
+    dtype, the distance by the env's 1-D norm)."""
     from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
     from sb3_naf.dynamics.env_steps import exact_step_function
@@ -98,8 +99,8 @@ def test_reacher_replica_steps_as_the_env_does(action_dtype: type) -> None:
         for i, twin in enumerate(twins):
             env.data = twin
             o, r, term, _, _ = env.step(actions[i])
-            np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
-            assert abs(rewards[i] - r) < 1e-12 and terminated[i] == term
+            np.testing.assert_array_equal(obs[i], o)
+            assert rewards[i] == r and terminated[i] == term
             np.testing.assert_array_equal(datas[i].qpos, twin.qpos)
             np.testing.assert_array_equal(datas[i].qvel, twin.qvel)
     env.data = own

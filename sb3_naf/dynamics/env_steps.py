@@ -33,18 +33,20 @@ def _reacher_v5_step(env: MujocoEnv) -> EnvStepFn:
 
     def step(datas: list[mujoco.MjData], actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m = len(datas)
-        qpos, qvel, vec = np.empty((m, nq)), np.empty((m, 2)), np.empty((m, 3))
+        qpos, qvel, vec, dist = np.empty((m, nq)), np.empty((m, 2)), np.empty((m, 3)), np.empty(m)
         for i, data in enumerate(datas):
             data.ctrl[:] = actions[i]
             mujoco.mj_step(model, data, nstep=frame_skip)
             mujoco.mj_rnePostConstraint(model, data)  # as MujocoEnv._step_mujoco_simulation (cfrc_ext etc.)
             qpos[i], qvel[i] = data.qpos, data.qvel[:2]
             vec[i] = data.xpos[tip] - data.xpos[target]  # get_body_com("fingertip") - get_body_com("target")
+            # the env's 1-D norm (a BLAS dot): the batched norm differs from it in the last bit
+            dist[i] = np.linalg.norm(vec[i])
         obs = np.concatenate([np.cos(qpos[:, :2]), np.sin(qpos[:, :2]), qpos[:, 2:], qvel, vec[:, :2]], axis=1)
         # _get_rew: the control cost in the action's dtype (float32 under SB3, as the env computes it), the
         # distance in float64
         reward_ctrl = -np.square(actions).sum(axis=1) * ctrl_w
-        rewards = -np.linalg.norm(vec, axis=1) * dist_w + reward_ctrl
+        rewards = -dist * dist_w + reward_ctrl
         return obs, rewards.astype(np.float64), np.zeros(m, dtype=bool)
 
     return step
