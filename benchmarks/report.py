@@ -137,7 +137,10 @@ EXPECTED_SETS: tuple[tuple[str, str, str], ...] = (
     ),
 )
 #: Descriptions of tags that are not expected sets themselves.
-EXTRA_DESCRIPTIONS = (("learned_models_*", "the paper's Table 2 form with learned local models on one env"),)
+EXTRA_DESCRIPTIONS = (
+    ("learned_models_8k", "Algorithm 2 with learned local models at twice the budget (8000 real samples): speed-ups"),
+    ("learned_models_*", "the paper's Table 2 form with learned local models on one env"),
+)
 
 #: Every difference between this implementation (and its benchmarks) and the paper that the code and docs establish.
 #: Each item: the text and where it is, as (path relative to the repository root, a string found in that file);
@@ -996,9 +999,12 @@ def acceleration_run_dir(entry: ResultSet, results_dir: str) -> str | None:
     """
     :param entry: a result set
     :param results_dir: the results folder
-    :return: the runs folder of an acceleration-style set (learned_models_<env> sets share learned_models_runs/)
+    :return: the runs folder of an acceleration-style set (the ``<tag>_<env>`` sets of one learned_models.py
+        ``--tag`` share ``<tag>_runs/``)
     """
-    candidates = [f"{entry.tag}_runs"] + (["learned_models_runs"] if entry.tag.startswith("learned_models_") else [])
+    candidates = [f"{entry.tag}_runs"]
+    if entry.tag.startswith("learned_models_"):
+        candidates.append(f"{entry.tag.rsplit('_', 1)[0]}_runs")
     for name in candidates:
         if os.path.isdir(os.path.join(results_dir, name)):
             return os.path.join(results_dir, name)
@@ -1111,13 +1117,16 @@ def table2_section(sets: list[ResultSet], results_dir: str) -> str:
         lines += [f"### `{entry.tag}`: `{env_id}`{note}", "", table2_markdown(rows), ""]
     if not found:
         lines += ["No acceleration-style result set found.", ""]
-    summary = next((entry for entry in sets if entry.tag == "learned_models" and entry.data), None)
-    if summary and summary.data and summary.data.get("speed_up"):
+    summaries = [entry for entry in sets if entry.tag.startswith("learned_models") and (entry.data or {}).get("speed_up")]
+    for summary in summaries:
+        assert summary.data is not None
         # the header learned_models.py wrote (older files: its five columns then)
         old_header = ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
         header = summary.data.get("speed_up_header") or old_header
+        samples = summary.data.get("settings", {}).get("samples", "?")
         lines += [
-            "Learned local models (`learned_models.json`), speed-up over plain NAF in real episodes to its threshold:",
+            f"Learned local models (`{summary.tag}.json`, {samples} real samples per run), speed-up over plain NAF in "
+            "real episodes to its threshold:",
             "",
         ]
         lines += [markdown_table(header, summary.data["speed_up"]), ""]
