@@ -70,6 +70,8 @@ VARIANTS = (
     # shorter imagination rollouts from the TVLG model (learned_models.md: its l = 10 row recovered too little)
     "naf_imr_tvlg_tau_l1",
     "naf_imr_tvlg_tau_l3",
+    # TVLG imagination switched off after 30 real episodes (the paper's practice on its gripper task)
+    "naf_imr_tvlg_tau_stop30",
 )
 LABELS = {
     "naf": "NAF",
@@ -90,19 +92,33 @@ LABELS = {
     "naf_imr_ensemble_tau": "NAF + ImR (ensemble), target rate per real step",
     "naf_imr_tvlg_tau_l1": "NAF + ImR (TVLG, l = 1), target rate per real step",
     "naf_imr_tvlg_tau_l3": "NAF + ImR (TVLG, l = 3), target rate per real step",
+    "naf_imr_tvlg_tau_stop30": "NAF + ImR (TVLG, off after 30 episodes), target rate per real step",
 }
 
 
+def _numbered_part(variant: str, prefix: str) -> int | None:
+    """:return: N of the variant's ``_<prefix><N>`` part, or None"""
+    for part in variant.split("_")[1:]:
+        if part.startswith(prefix) and part[len(prefix) :].isdigit():
+            return int(part[len(prefix) :])
+    return None
+
+
 def rollout_length(variant: str, default: int) -> int:
-    """:return: the variant's imagination rollout length l: its ``_l<N>`` suffix, else ``default`` (--rollout-length)"""
-    last = variant.split("_")[-1]
-    return int(last[1:]) if last.startswith("l") and last[1:].isdigit() else default
+    """:return: the variant's imagination rollout length l: its ``_l<N>`` part, else ``default`` (--rollout-length)"""
+    length = _numbered_part(variant, "l")
+    return default if length is None else length
+
+
+def imagination_stop(variant: str) -> int | None:
+    """:return: the real episodes after which the variant stops imagining (its ``_stop<N>`` part), or None"""
+    return _numbered_part(variant, "stop")
 
 
 def parse(variant: str) -> tuple[str, str | None, float, float]:
     """
     :return: (algo, imagination dynamics or None, MPC fraction, iLQG fraction): ``<algo>[_imr[_ensemble|_tvlg]]``
-        ``[_mpc<x>][_ilqg<x>][_tau][_l<N>]`` (``_l<N>``: :func:`rollout_length`)
+        ``[_mpc<x>][_ilqg<x>][_tau][_l<N>][_stop<N>]`` (:func:`rollout_length`, :func:`imagination_stop`)
     """
     algo = variant.split("_")[0]
     dynamics = None
@@ -154,7 +170,13 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     imagination = None
     if dynamics is not None:
         model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(gym.make(env_id))
-        imagination = ImaginationRolloutCallback(model_arg, rollout_length=length, n_rollouts=length, rollout_freq=length)
+        imagination = ImaginationRolloutCallback(
+            model_arg,
+            rollout_length=length,
+            n_rollouts=length,
+            rollout_freq=length,
+            stop_after_episodes=imagination_stop(variant),
+        )
         callbacks.append(imagination)
     eval_env = make_eval_env(experiment, seed + 20_000)
     rows: list[dict[str, Any]] = []

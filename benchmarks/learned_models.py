@@ -143,14 +143,19 @@ def tvlg_rows(variants: list[str], default_length: int = 10) -> list[str]:
     """
     rows = [v for v in variants if v.startswith("naf_imr_tvlg") and "ilqg" not in v]
     tau_rows = [v for v in rows if "tau" in v.split("_")]
-    return sorted(tau_rows or rows, key=lambda v: acceleration.rollout_length(v, default_length))
+    return sorted(
+        tau_rows or rows,
+        key=lambda v: (acceleration.rollout_length(v, default_length), acceleration.imagination_stop(v) is not None),
+    )
 
 
 def summary_header(tvlg_variants: list[str], default_length: int) -> list[str]:
     """:return: the summary table's header: plain NAF's median episodes, then each row's speed-up (and the share)"""
     header = ["env", "NAF: median episodes", f"ImR (true), l = {default_length}"]
     for variant in tvlg_variants:
-        header += [f"ImR (TVLG), l = {acceleration.rollout_length(variant, default_length)}", "recovered"]
+        stop = acceleration.imagination_stop(variant)
+        off = f", off after {stop} episodes" if stop is not None else ""
+        header += [f"ImR (TVLG), l = {acceleration.rollout_length(variant, default_length)}{off}", "recovered"]
     return header
 
 

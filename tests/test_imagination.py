@@ -248,6 +248,23 @@ def test_stop_after_episodes_and_schedules() -> None:
     assert callback.n_transitions == sum(4 * (2 if t < 40 else 3) for t in range(20, 50, 5))
 
 
+@pytest.mark.parametrize("tau", [None, 0.005])
+def test_switched_off_imagination_is_no_longer_trained_on(tau: float | None) -> None:
+    """After stop_after_episodes: every minibatch real (the imagined store is kept but not sampled), Algorithm 2's
+    I * (1 + l) updates per env step back to I, and a tau that paper_schedule spread over them restored."""
+    schedule = paper_schedule(1, 3, tau=tau)
+    model, callback = naf_with_imagination("Reacher-v5", schedule=schedule, stop_after_episodes=1)
+    assert model.gradient_steps == 4 and model.tau == (0.005 / 4 if tau else 0.005)
+    model.learn(60, callback=callback)  # the first episode ends at step 50
+    buffer = model.replay_buffer
+    assert not callback.active and not buffer.sample_imagined and buffer.imagined_size() > 0
+    assert model.gradient_steps == 1 and model.tau == 0.005
+    imagined_sampled, real_sampled = buffer.n_imagined_sampled, buffer.n_real_sampled
+    model.learn(40, callback=callback, reset_num_timesteps=False)
+    assert buffer.n_imagined_sampled == imagined_sampled  # not one more imagined row
+    assert buffer.n_real_sampled == real_sampled + 40 * model.batch_size  # I = 1 update per env step
+
+
 def test_imagination_under_vecnormalize_stores_raw_observations() -> None:
     env = VecNormalize(make_vec_env("Reacher-v5", n_envs=2, seed=0))
     model = NAF("MlpPolicy", env, seed=0, **small(), **paper_schedule(1, 2))

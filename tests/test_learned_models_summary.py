@@ -44,3 +44,10 @@ def test_rollout_length_suffix_and_the_tvlg_rows() -> None:
     assert learned_models.tvlg_rows(["naf", "naf_imr_tvlg"]) == ["naf_imr_tvlg"]
     header = learned_models.summary_header(["naf_imr_tvlg_tau_l3", "naf_imr_tvlg_tau"], 10)
     assert header[2:] == ["ImR (true), l = 10", "ImR (TVLG), l = 3", "recovered", "ImR (TVLG), l = 10", "recovered"]
+    # _stop<N>: imagination off after N real episodes, beside the rollout length
+    assert acceleration.imagination_stop("naf_imr_tvlg_tau_stop30") == 30
+    assert acceleration.imagination_stop("naf_imr_tvlg_tau_l3") is None
+    assert acceleration.rollout_length("naf_imr_tvlg_tau_l3_stop30", 10) == 3
+    rows = learned_models.tvlg_rows(["naf_imr_tvlg_tau_stop30", "naf_imr_tvlg_tau", "naf_imr_tvlg_tau_l1"])
+    assert rows == ["naf_imr_tvlg_tau_l1", "naf_imr_tvlg_tau", "naf_imr_tvlg_tau_stop30"]
+    assert learned_models.summary_header(["naf_imr_tvlg_tau_stop30"], 10)[3] == "ImR (TVLG), l = 10, off after 30 episodes"

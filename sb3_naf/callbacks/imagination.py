@@ -72,8 +72,10 @@ class ImaginationRolloutCallback(BaseCallback):
     :param rollout_freq: k, env steps (summed over envs) between batches; int or schedule. The defaults (l = m = k =
         10) write l imagined transitions per real step, what Algorithm 2's I * l imagined updates per step consume
     :param recent_episodes: N, the start states come from the last N real episodes (plus those in progress)
-    :param stop_after_episodes: no more rollouts after this many real episodes (the paper switched imagination off
-        after 130 episodes on gripper, where it made learning diverge); None: never
+    :param stop_after_episodes: imagination off after this many real episodes (the paper switched it off after 130
+        episodes on gripper, where it made learning diverge): no more rollouts, every minibatch real again, and
+        Algorithm 2's I * (1 + l) updates per env step back to I with the Polyak rate ``paper_schedule(tau=...)``
+        spread restored (``ImaginationReplayBuffer.switch_off_imagination``); None: never
     :param model_train_freq: for a model with ``fit_replay_buffer`` (learned models): refit it on the real buffer
         every this many env steps (first fit at ``learning_starts``); rollouts wait for the first fit
     :param model_train_kwargs: keyword arguments of ``fit_replay_buffer``
@@ -282,7 +284,12 @@ class ImaginationRolloutCallback(BaseCallback):
         self._steps_since_rollout += n_envs
         self._steps_since_fit += n_envs
         model = self.algo
-        if model.num_timesteps < model.learning_starts or not self.active:
+        if not self.active:
+            # Off means off: without this, 10 of every 11 updates kept sampling the frozen imagined store (found when
+            # TVLG imagination made NAF collapse late on Peg, benchmarks/results/learned_models_8k.md)
+            model.replay_buffer.switch_off_imagination(model)  # type: ignore[union-attr]
+            return True
+        if model.num_timesteps < model.learning_starts:
             return True
         if callable(getattr(self.dynamics, "fit_replay_buffer", None)) and (
             not self._fitted or self._steps_since_fit >= self.model_train_freq

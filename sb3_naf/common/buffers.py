@@ -42,6 +42,8 @@ class ImaginationReplayBuffer(ReplayBuffer):
     :param imagined_buffer_size: capacity of the imagined part in transitions (oldest overwritten first)
     :param imagined_per_real: ``l``: imagined minibatches per real one (paper schedule); 0 with ``real_ratio``
     :param real_ratio: fraction of real rows in each minibatch (MBPO schedule), or None for the paper schedule
+    :param tau_without_imagination: the per-update Polyak rate that :func:`paper_schedule` spread over each real
+        step's 1 + l updates (``tau=``), restored when imagination is switched off; None: tau was not spread
     """
 
     def __init__(
@@ -56,6 +58,7 @@ class ImaginationReplayBuffer(ReplayBuffer):
         imagined_buffer_size: int = 100_000,
         imagined_per_real: int = 0,
         real_ratio: float | None = 0.5,
+        tau_without_imagination: float | None = None,
     ) -> None:
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
@@ -87,6 +90,10 @@ class ImaginationReplayBuffer(ReplayBuffer):
         self.imagined_buffer_size = int(imagined_buffer_size)
         self.imagined_per_real = int(imagined_per_real)
         self.real_ratio = real_ratio
+        self.tau_without_imagination = tau_without_imagination
+        #: False once imagination is switched off (``ImaginationRolloutCallback(stop_after_episodes=...)``): every
+        #: minibatch is then real, the stored imagined rows are no longer trained on
+        self.sample_imagined = True
         obs_dim, act_dim = int(np.prod(self.obs_shape)), self.action_dim
         self.imagined_observations = np.zeros((self.imagined_buffer_size, obs_dim), dtype=np.float32)
         self.imagined_next_observations = np.zeros((self.imagined_buffer_size, obs_dim), dtype=np.float32)
@@ -164,13 +171,14 @@ class ImaginationReplayBuffer(ReplayBuffer):
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """
-        A minibatch by the configured schedule: real only until imagined data exists.
+        A minibatch by the configured schedule: real only until imagined data exists, and again once imagination is
+        switched off (:meth:`switch_off_imagination`).
 
         :param batch_size: rows
         :param env: the VecNormalize to normalise observations and rewards with, as in SB3
         :return: SB3's ``ReplayBufferSamples`` (``dones`` = terminations)
         """
-        if self.imagined_size() == 0:
+        if self.imagined_size() == 0 or not self.sample_imagined:
             self.n_real_sampled += batch_size
             return super().sample(batch_size, env=env)
         if self.real_ratio is None:  # paper: 1 real minibatch, then imagined_per_real imagined ones
@@ -194,6 +202,25 @@ class ImaginationReplayBuffer(ReplayBuffer):
         real, imagined = parts
         # the real part keeps SB3's dtypes (float64 observations of MuJoCo envs): imagined rows are cast to them
         return ReplayBufferSamples(*(th.cat([a, b.to(a.dtype)]) for a, b in zip(real[:5], imagined[:5], strict=True)))
+
+
+    def switch_off_imagination(self, algorithm: Any) -> None:
+        """
+        Algorithm 2 without imagination from now on: every minibatch real, and under the paper's schedule the
+        algorithm's I * (1 + l) updates per env step back to I (``gradient_steps // (1 + l)``: the I * l imagined
+        updates are dropped, not replaced by real ones) with the Polyak rate that :func:`paper_schedule` spread
+        restored. Stored imagined rows are kept (their counters too) but no longer sampled.
+
+        :param algorithm: the SB3 off-policy algorithm training on this buffer (its ``gradient_steps`` and ``tau``
+            are set)
+        """
+        if not self.sample_imagined:
+            return
+        self.sample_imagined = False
+        if self.real_ratio is None and algorithm.gradient_steps > 0:  # -1: as many updates as env steps, kept
+            algorithm.gradient_steps = max(1, algorithm.gradient_steps // (1 + self.imagined_per_real))
+        if self.tau_without_imagination is not None and hasattr(algorithm, "tau"):
+            algorithm.tau = self.tau_without_imagination
 
 
 def paper_schedule(
@@ -230,4 +257,5 @@ def paper_schedule(
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
         schedule["tau"] = tau / (1 + rollout_length)
+        schedule["replay_buffer_kwargs"]["tau_without_imagination"] = tau
     return schedule
