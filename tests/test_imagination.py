@@ -263,6 +263,15 @@ def test_switched_off_imagination_is_no_longer_trained_on(tau: float | None) -> 
     model.learn(40, callback=callback, reset_num_timesteps=False)
     assert buffer.n_imagined_sampled == imagined_sampled  # not one more imagined row
     assert buffer.n_real_sampled == real_sampled + 40 * model.batch_size  # I = 1 update per env step
+    # save_replay_buffer / load_replay_buffer keep the switch-off; a buffer pickled before it existed still imagines
+    import pickle
+
+    assert not pickle.loads(pickle.dumps(buffer)).sample_imagined
+    state = dict(buffer.__dict__)
+    del state["sample_imagined"], state["tau_without_imagination"]
+    old = ImaginationReplayBuffer.__new__(ImaginationReplayBuffer)
+    old.__setstate__(state)
+    assert old.sample_imagined and old.tau_without_imagination is None
 
 
 def test_imagination_under_vecnormalize_stores_raw_observations() -> None:

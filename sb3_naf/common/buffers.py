@@ -203,6 +203,12 @@ class ImaginationReplayBuffer(ReplayBuffer):
         # the real part keeps SB3's dtypes (float64 observations of MuJoCo envs): imagined rows are cast to them
         return ReplayBufferSamples(*(th.cat([a, b.to(a.dtype)]) for a, b in zip(real[:5], imagined[:5], strict=True)))
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # buffers pickled (save_replay_buffer) before the switch-off existed load as still imagining
+        state.setdefault("sample_imagined", True)
+        state.setdefault("tau_without_imagination", None)
+        self.__dict__.update(state)
+
     def switch_off_imagination(self, algorithm: Any) -> None:
         """
         Algorithm 2 without imagination from now on: every minibatch real, and under the paper's schedule the
