@@ -24,7 +24,7 @@ from sb3_naf.dynamics.base import (
     StepResult,
     closed_loop_rollouts,
 )
-from sb3_naf.dynamics.env_steps import exact_step_function
+from sb3_naf.dynamics.env_steps import EnvStepFn, exact_step_function
 from sb3_naf.dynamics.rewards import StateRewardFn, TerminationFn, state_reward_functions
 
 #: The state layout: what ``mujoco.rollout`` carries between steps (time, qpos, qvel, act, plugin state).
@@ -96,7 +96,7 @@ class MujocoModel(DynamicsModel):
         self.env = base
         #: the env as given, wrappers included: imagination reproduces its (pure) wrappers
         self.wrapped_env = env
-        self._imagination: tuple[Any, Any, list[mujoco.MjData]] | None = None
+        self._imagination: tuple[Any, Any, list[mujoco.MjData], EnvStepFn | None] | None = None
         self.model = model
         self.frame_skip = int(base.frame_skip)
         self.nq, self.nv, self.na = model.nq, model.nv, model.na
@@ -485,8 +485,11 @@ class MujocoModel(DynamicsModel):
         """Check now what :meth:`imagine` needs (reproducible wrappers, a spec for the private env): raises early."""
         self._imagination_setup()
 
-    def _imagination_setup(self) -> tuple[WrapperTransforms, Any, list[mujoco.MjData]]:
-        """The wrapper transforms, a private copy of the unwrapped env (for envs without state functions), MjDatas."""
+    def _imagination_setup(self) -> tuple[WrapperTransforms, Any, list[mujoco.MjData], EnvStepFn | None]:
+        """
+        The wrapper transforms, a private copy of the unwrapped env (for envs without state functions), MjDatas, and
+        the env's batched replica of ``step`` where ``env_steps`` has one
+        """
         if self._imagination is None:
             transforms = WrapperTransforms(self.wrapped_env, "Imagination on the true model")
             private = None
@@ -499,7 +502,7 @@ class MujocoModel(DynamicsModel):
                     )
                 private = gym.make(dataclasses.replace(spec, additional_wrappers=())).unwrapped
                 private.reset(seed=0)
-            self._imagination = (transforms, private, [])
+            self._imagination = (transforms, private, [], exact_step_function(self.env) if private is not None else None)
         return self._imagination
 
     def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
@@ -525,10 +528,10 @@ class MujocoModel(DynamicsModel):
         """
         if starts.records is None:
             raise ValueError("MujocoModel.imagine needs the recorded simulator states of the starts (record_state)")
-        transforms, private, datas = self._imagination_setup()
+        transforms, private, datas, replica = self._imagination_setup()
         if private is None:
             return self._imagine_batched(starts, policy, length, transforms)
-        return self._imagine_exact(starts, policy, length, transforms, private, datas)
+        return self._imagine_exact(starts, policy, length, transforms, private, datas, replica)
 
     def _full_states(self, records: np.ndarray) -> np.ndarray:
         """(m, record_dim) integration states -> (m, state_dim) FULLPHYSICS states"""
@@ -564,6 +567,7 @@ class MujocoModel(DynamicsModel):
         transforms: WrapperTransforms,
         private: Any,
         datas: list[mujoco.MjData],
+        replica: EnvStepFn | None,
     ) -> ImaginedRollouts:
         obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
         m = len(obs)
@@ -575,7 +579,6 @@ class MujocoModel(DynamicsModel):
             raise ValueError("MujocoModel.imagine needs previous_records and previous_actions for starts after a step")
         own_data = private.data
         dtype = self.wrapped_env.action_space.dtype
-        replica = exact_step_function(self.env)
 
         def simulate(idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             """One env step of MjDatas ``idx`` with ``actions`` (wrapped env units): (obs, rewards, terminated)."""
