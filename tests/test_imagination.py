@@ -263,6 +263,9 @@ def test_switched_off_imagination_is_no_longer_trained_on(tau: float | None) -> 
     model.learn(40, callback=callback, reset_num_timesteps=False)
     assert buffer.n_imagined_sampled == imagined_sampled  # not one more imagined row
     assert buffer.n_real_sampled == real_sampled + 40 * model.batch_size  # I = 1 update per env step
+    # a new, active imagination callback on that buffer would write rows nobody samples: refused
+    with pytest.raises(ValueError, match="switched off"):
+        model.learn(10, callback=ImaginationRolloutCallback(rollout_length=3, n_rollouts=4, rollout_freq=5))
     # save_replay_buffer / load_replay_buffer keep the switch-off; a buffer pickled before it existed still imagines
     import pickle
 

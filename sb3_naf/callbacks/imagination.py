@@ -162,6 +162,13 @@ class ImaginationRolloutCallback(BaseCallback):
             )
         if getattr(model, "n_steps", 1) != 1:
             raise ValueError("ImaginationRolloutCallback needs n_steps=1: imagined rollouts are written as 1-step rows")
+        if not buffer.sample_imagined and self.active:
+            # its rollouts would be written but never trained on (and the update schedule is already the real-only one)
+            raise ValueError(
+                "Imagination was switched off on this model's buffer (an earlier ImaginationRolloutCallback's "
+                "stop_after_episodes): a new imagination callback's transitions would never be sampled. Go on with the "
+                "same callback, or build a new model"
+            )
         env = model.get_env()
         assert env is not None
         if not isinstance(env.observation_space, spaces.Box):
