@@ -170,6 +170,7 @@ def test_real_ratio_mixes_minibatches() -> None:
     model, callback = naf_with_imagination("Reacher-v5", schedule=schedule)
     model.learn(60, callback=callback)
     buffer = model.replay_buffer
+    buffer.schedule.attach()  # sampled by hand, outside learn(): as an imagination callback would
     before = buffer.n_real_sampled, buffer.n_imagined_sampled
     for _ in range(10):
         batch = buffer.sample(16)
@@ -250,31 +251,33 @@ def test_stop_after_episodes_and_schedules() -> None:
 
 @pytest.mark.parametrize("tau", [None, 0.005])
 def test_switched_off_imagination_is_no_longer_trained_on(tau: float | None) -> None:
-    """After stop_after_episodes: every minibatch real (the imagined store is kept but not sampled), Algorithm 2's
-    I * (1 + l) updates per env step back to I, and a tau that paper_schedule spread over them restored."""
+    """After stop_after_episodes: every minibatch real (the imagined store is kept but not sampled), I updates per
+    train() call at the algorithm's own tau; the algorithm's gradient_steps and tau are never rewritten."""
     schedule = paper_schedule(1, 3, tau=tau)
     model, callback = naf_with_imagination("Reacher-v5", schedule=schedule, stop_after_episodes=1)
-    assert model.gradient_steps == 4 and model.tau == (0.005 / 4 if tau else 0.005)
+    assert model.gradient_steps == 1 and model.tau == 0.005
     model.learn(60, callback=callback)  # the first episode ends at step 50
     buffer = model.replay_buffer
-    assert not callback.active and not buffer.sample_imagined and buffer.imagined_size() > 0
+    assert not callback.active and buffer.schedule.switched_off and buffer.imagined_size() > 0
     assert model.gradient_steps == 1 and model.tau == 0.005
     imagined_sampled, real_sampled = buffer.n_imagined_sampled, buffer.n_real_sampled
     model.learn(40, callback=callback, reset_num_timesteps=False)
     assert buffer.n_imagined_sampled == imagined_sampled  # not one more imagined row
     assert buffer.n_real_sampled == real_sampled + 40 * model.batch_size  # I = 1 update per env step
-    # a new, active imagination callback on that buffer would write rows nobody samples: refused
+    # a new, active imagination callback on that model would write rows nobody samples: refused
     with pytest.raises(ValueError, match="switched off"):
         model.learn(10, callback=ImaginationRolloutCallback(rollout_length=3, n_rollouts=4, rollout_freq=5))
-    # save_replay_buffer / load_replay_buffer keep the switch-off; a buffer pickled before it existed still imagines
+    # save_replay_buffer / load_replay_buffer keep the switch-off; a buffer pickled before the schedule object existed
+    # becomes one
     import pickle
 
-    assert not pickle.loads(pickle.dumps(buffer)).sample_imagined
-    state = dict(buffer.__dict__)
-    del state["sample_imagined"], state["tau_without_imagination"]
+    assert pickle.loads(pickle.dumps(buffer)).schedule.switched_off
+    state = {k: v for k, v in buffer.__dict__.items() if k not in ("schedule", "_warned_detached")}
+    state.update(sample_imagined=False, imagined_per_real=3, real_ratio=None, tau_without_imagination=None, _calls=7)
+    state.update(n_real_sampled=5, n_imagined_sampled=15)
     old = ImaginationReplayBuffer.__new__(ImaginationReplayBuffer)
     old.__setstate__(state)
-    assert old.sample_imagined and old.tau_without_imagination is None
+    assert old.schedule.switched_off and old.imagined_per_real == 3 and old.n_imagined_sampled == 15
 
 
 def test_imagination_under_vecnormalize_stores_raw_observations() -> None:
@@ -307,7 +310,9 @@ def test_imagination_setup_errors() -> None:
     with pytest.raises(ValueError, match="action_dim"):
         NAF("MlpPolicy", "Reacher-v5", **small(), **paper_schedule(1, 2)).learn(10, callback=ImaginationRolloutCallback(other))
     with pytest.raises(ValueError, match="schedule"):
-        ImaginationReplayBuffer(10, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (1,)), imagined_per_real=2)
+        ImaginationReplayBuffer(
+            10, gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (1,)), imagined_per_real=2, real_ratio=0.5
+        )
     with pytest.raises(ValueError, match="Box observations"):
         ImaginationReplayBuffer(10, gym.spaces.Dict({"a": gym.spaces.Box(-1, 1, (2,))}), gym.spaces.Box(-1, 1, (1,)))
     time_aware = NAF("MlpPolicy", TimeAwareObservation(gym.make("Reacher-v5")), **small(), **paper_schedule(1, 2))
@@ -345,13 +350,21 @@ def test_imagination_goes_on_when_learning_continues_mid_episode() -> None:
 
 
 def test_paper_schedule_spreads_a_given_tau_over_each_real_steps_updates() -> None:
-    """With ``tau=``, the 1 + l Polyak updates of one real step move the target as far as one update at ``tau`` would."""
+    """With ``tau=``, the 1 + l Polyak updates of one train() call move the target as far as one update at ``tau``
+    would: the schedule lends tau / (1 + l) for the call, the algorithm keeps its own tau."""
     paper = paper_schedule(2, 10)
-    assert paper["gradient_steps"] == 22 and "tau" not in paper  # the paper's form: the algorithm's tau per update
+    assert paper["gradient_steps"] == 2 and "tau" not in paper  # I; the paper's form: the algorithm's tau per update
+    assert not paper["replay_buffer_kwargs"]["schedule"].spread_tau
     spread = paper_schedule(1, 10, tau=0.005)
-    assert spread["tau"] == pytest.approx(0.005 / 11)
+    assert spread["tau"] == 0.005 and spread["replay_buffer_kwargs"]["schedule"].spread_tau
     model = NAF("MlpPolicy", "Pendulum-v1", **small(), **spread)
-    assert model.tau == pytest.approx(0.005 / 11)
-    for bad in ({"tau": 0.0}, {"tau": 1.5}, {"updates_per_step": 0}):
+    schedule = model.replay_buffer.schedule
+    assert model.tau == 0.005 and schedule is model.replay_buffer_kwargs["schedule"]
+    schedule.attach()
+    model.replay_buffer.add_imagined(np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 1)), np.zeros(1), np.zeros(1))
+    with schedule.lent(model, has_imagined=True):
+        assert model.tau == pytest.approx(0.005 / 11) and model.gradient_steps == 11
+    assert model.tau == 0.005 and model.gradient_steps == 1
+    for bad in ({"tau": 0.0}, {"tau": 1.5}, {"updates_per_step": 0}, {"rollout_length": 0}):
         with pytest.raises(ValueError):
             paper_schedule(**bad)

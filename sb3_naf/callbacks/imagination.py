@@ -6,6 +6,8 @@ of an :class:`~sb3_naf.common.buffers.ImaginationReplayBuffer`. The algorithm tr
 """
 
 import copy
+import os
+import pickle
 from collections import deque
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -16,10 +18,17 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from sb3_naf.common.buffers import ImaginationReplayBuffer
+from sb3_naf.common.buffers import ImaginationReplayBuffer, bind_schedule
 from sb3_naf.common.env_util import TRANSPARENT_VEC_WRAPPERS, vec_env_layers
+from sb3_naf.common.schedule import ImaginationSchedule
 from sb3_naf.common.utils import derive_seed, in_process_envs
-from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts
+from sb3_naf.dynamics.base import (
+    BufferFittedModel,
+    DynamicsModel,
+    ImaginationStarts,
+    ImaginedRollouts,
+    LearnedDynamicsModel,
+)
 
 #: an int, or a function of the algorithm's ``num_timesteps`` (a schedule)
 Schedule = int | Callable[[int], int]
@@ -53,14 +62,23 @@ class ImaginationRolloutCallback(BaseCallback):
     its first predicted termination; its cut-off after ``rollout_length`` steps is a truncation (it bootstraps),
     never a termination. Rollouts start once ``learning_starts`` real steps are collected (the policy then learns).
 
-    Needs the algorithm built with ``replay_buffer_class=ImaginationReplayBuffer`` (the schedule of real vs imagined
-    minibatches is the buffer's: ``**paper_schedule(I, l)`` for Algorithm 2's I real + I * l imagined updates per env
-    step, or ``real_ratio`` for MBPO-style mixed minibatches), flat ``Box`` observations, ``n_steps=1``.
+    Needs the algorithm built with ``replay_buffer_class=ImaginationReplayBuffer`` and its
+    :class:`~sb3_naf.common.schedule.ImaginationSchedule` (``**paper_schedule(I, l)`` for Algorithm 2's I real and
+    I * l imagined minibatches per ``train()`` call, ``**mbpo_schedule(r)`` for MBPO's mixed minibatches), flat
+    ``Box`` observations, ``n_steps=1``. The schedule is the model's (saved with it); this callback attaches it for
+    the length of ``learn()`` (imagined rows are sampled only then) and, just before each of SB3's ``train()`` calls,
+    lets it set that call's ``gradient_steps`` and ``tau`` (:meth:`ImaginationSchedule.lend`; the algorithm's own
+    values are back right after the call).
 
     Real samples are counted honestly: ``num_timesteps`` and the real buffer hold env steps only; imagined data is
     logged apart: ``imagination/transitions``, ``imagination/rollouts``, ``imagination/reward_mean`` (last batch),
     ``imagination/terminations``, ``imagination/size``, ``imagination/real_sampled``, ``imagination/imagined_sampled``
-    (rows the algorithm's minibatches took from each part), ``imagination/active``.
+    (rows the algorithm's minibatches took from each part), ``imagination/gradient_steps`` (of the next ``train()``
+    call), ``imagination/active``.
+
+    Resume: :meth:`save` / :meth:`load` carry what the callback accumulates; with ``model.save``,
+    ``save_replay_buffer`` and ``learn(..., reset_num_timesteps=False)`` a resumed run goes on as an uninterrupted one
+    (the env's mid-episode state is not carried: SB3's ``load`` resets the env).
 
     :param dynamics: ``"true"`` for the true MuJoCo simulator (:class:`~sb3_naf.dynamics.MujocoModel` of the training
         env, whose simulator states are recorded as real transitions happen: in-process envs only), or a
@@ -69,15 +87,17 @@ class ImaginationRolloutCallback(BaseCallback):
         ``model_train_freq``)
     :param rollout_length: l [paper: 10 on reacher and canada2d, 5 on gripper and cheetah]; int or schedule
     :param n_rollouts: m, rollouts per batch; int or schedule of ``num_timesteps``
-    :param rollout_freq: k, env steps (summed over envs) between batches; int or schedule. The defaults (l = m = k =
-        10) write l imagined transitions per real step, what Algorithm 2's I * l imagined updates per step consume
+    :param rollout_freq: k, vectorised env steps (SB3's unit of ``train_freq``) between batches; int or schedule. The
+        defaults (l = m = k = 10) write l imagined transitions per vectorised step, what Algorithm 2's I * l imagined
+        updates per ``train()`` call consume (``train_freq=1``), whatever ``n_envs``
     :param recent_episodes: N, the start states come from the last N real episodes (plus those in progress)
     :param stop_after_episodes: imagination off after this many real episodes (the paper switched it off after 130
         episodes on gripper, where it made learning diverge): no more rollouts, every minibatch real again, and
-        Algorithm 2's I * (1 + l) updates per env step back to I with the Polyak rate ``paper_schedule(tau=...)``
-        spread restored (``ImaginationReplayBuffer.switch_off_imagination``); None: never
-    :param model_train_freq: for a model with ``fit_replay_buffer`` (learned models): refit it on the real buffer
-        every this many env steps (first fit at ``learning_starts``); rollouts wait for the first fit
+        I updates per ``train()`` call at the algorithm's own ``tau`` (``ImaginationSchedule.switch_off``, saved with
+        the model: a new imagination callback on it is refused); None: never
+    :param model_train_freq: for a :class:`~sb3_naf.dynamics.BufferFittedModel` (the ensemble): refit it on the real
+        buffer every this many env steps (summed over envs; first fit at ``learning_starts``); rollouts wait for the
+        first fit. A :class:`~sb3_naf.dynamics.LearnedDynamicsModel` fitted elsewhere (TVLG) imagines once fitted
     :param model_train_kwargs: keyword arguments of ``fit_replay_buffer``
     :param seed: seed of the start sampling, the rollouts' noise and an unseeded learned model (default: the
         algorithm's seed; None: OS entropy). Same seed, same run: the buffers are reproduced bit for bit
@@ -132,8 +152,10 @@ class ImaginationRolloutCallback(BaseCallback):
         self._last_records: list[np.ndarray | None] = []
         self._steps_since_rollout = 0
         self._steps_since_fit = 0
-        self._fitted = True
+        self._seeded = False
         self.rng = np.random.default_rng()
+        #: the model's update schedule (bound at set-up)
+        self.schedule: ImaginationSchedule | None = None
 
     # ----------------------------------------------------------------------------------------------------------------
     # Set-up
@@ -162,13 +184,10 @@ class ImaginationRolloutCallback(BaseCallback):
             )
         if getattr(model, "n_steps", 1) != 1:
             raise ValueError("ImaginationRolloutCallback needs n_steps=1: imagined rollouts are written as 1-step rows")
-        if not buffer.sample_imagined and self.active:
-            # its rollouts would be written but never trained on (and the update schedule is already the real-only one)
-            raise ValueError(
-                "Imagination was switched off on this model's buffer (an earlier ImaginationRolloutCallback's "
-                "stop_after_episodes): a new imagination callback's transitions would never be sampled. Go on with the "
-                "same callback, or build a new model"
-            )
+        self.schedule = bind_schedule(model)
+        if self.active:
+            self.schedule.attach()  # refuses a switched-off schedule: this callback's rows would never be trained on
+            self.schedule.detach()  # attached for the length of learn() (_on_training_start .. _on_training_end)
         env = model.get_env()
         assert env is not None
         if not isinstance(env.observation_space, spaces.Box):
@@ -186,18 +205,22 @@ class ImaginationRolloutCallback(BaseCallback):
             self.dynamics = MujocoModel(envs[0], require_reward=False)  # imagine() steps the env's own code
         assert self.dynamics is not None
         self._check_dynamics(self.dynamics, env)
-        if callable(getattr(self.dynamics, "prepare_imagination", None)):
-            self.dynamics.prepare_imagination()  # type: ignore[attr-defined]  # unreproducible wrappers: fail at set-up
+        self.dynamics.prepare_imagination()  # unreproducible wrappers: fail at set-up
         if self.dynamics.records_simulator_state:
             self._envs = in_process_envs(env, "ImaginationRolloutCallback, which records simulator states,")
-        self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))
-        if callable(getattr(self.dynamics, "seed", None)) and getattr(self.dynamics, "user_seeded", True) is False:
-            self.dynamics.seed(derive_seed(self.base_seed, _SEED_DYNAMICS))  # type: ignore[attr-defined]
-        self._fitted = not callable(getattr(self.dynamics, "fit_replay_buffer", None)) or bool(
-            getattr(self.dynamics, "is_fitted", False)
-        )
+        if not self._seeded:  # once: a second learn() goes on with the streams (and a restored callback with its own)
+            self._seeded = True
+            self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))
+            if isinstance(self.dynamics, LearnedDynamicsModel) and not self.dynamics.user_seeded:
+                self.dynamics.seed(derive_seed(self.base_seed, _SEED_DYNAMICS))
 
     def _check_dynamics(self, dynamics: DynamicsModel, env: Any) -> None:
+        if not isinstance(dynamics, LearnedDynamicsModel) and callable(getattr(dynamics, "fit_replay_buffer", None)):
+            raise TypeError(
+                f"{type(dynamics).__name__} has a fit_replay_buffer method but is not a BufferFittedModel: subclass "
+                "sb3_naf.dynamics.BufferFittedModel (or LearnedDynamicsModel for a model fitted elsewhere), so that "
+                "the callback refits it and waits for its first fit"
+            )
         action_shape = env.action_space.shape
         if dynamics.action_dim != int(np.prod(action_shape)):
             raise ValueError(
@@ -212,7 +235,8 @@ class ImaginationRolloutCallback(BaseCallback):
                 f"{env.observation_space.shape}: a model learned on observations must predict the env's observations"
             )
 
-    def _on_training_start(self) -> None:
+    def _start_recording(self) -> None:
+        """The episodes in progress at the start of learn(): a fresh run records from the first observation."""
         env = self.model.get_env()
         assert env is not None
         n_envs = env.num_envs
@@ -285,25 +309,34 @@ class ImaginationRolloutCallback(BaseCallback):
         """Whether rollouts are still made (``stop_after_episodes``)."""
         return self.stop_after_episodes is None or self.n_real_episodes < self.stop_after_episodes
 
+    def _on_training_start(self) -> None:
+        if self.active:
+            assert self.schedule is not None
+            self.schedule.attach()
+        self._start_recording()
+
     def _on_step(self) -> bool:
         self._record()
-        n_envs = len(self.locals["dones"])
-        self._steps_since_rollout += n_envs
-        self._steps_since_fit += n_envs
+        # rollout_freq counts vectorised steps (SB3's unit of train_freq and gradient_steps): the imagined rows written
+        # per imagined row trained on do not change with n_envs; model_train_freq counts real transitions
+        self._steps_since_rollout += 1
+        self._steps_since_fit += len(self.locals["dones"])
         model = self.algo
         if not self.active:
-            # Off means off: without this, 10 of every 11 updates kept sampling the frozen imagined store (found when
-            # TVLG imagination made NAF collapse late on Peg, benchmarks/results/learned_models_8k.md)
-            model.replay_buffer.switch_off_imagination(model)  # type: ignore[union-attr]
+            # Off means off: every minibatch real, I updates per train() call (the schedule's switch-off is saved with
+            # the model; before it, 10 of every 11 updates kept sampling the frozen imagined store)
+            assert self.schedule is not None
+            self.schedule.switch_off()
+            self.schedule.detach()
             return True
         if model.num_timesteps < model.learning_starts:
             return True
-        if callable(getattr(self.dynamics, "fit_replay_buffer", None)) and (
-            not self._fitted or self._steps_since_fit >= self.model_train_freq
+        if isinstance(self.dynamics, BufferFittedModel) and (
+            not self.dynamics.is_fitted or self._steps_since_fit >= self.model_train_freq
         ):
             self.fit_dynamics()
         # a model fitted elsewhere (TVLGModel, refitted by LearnedILQGCallback) imagines once it has a fit
-        ready = self._fitted and bool(getattr(self.dynamics, "is_fitted", True))
+        ready = not isinstance(self.dynamics, LearnedDynamicsModel) or self.dynamics.is_fitted
         if ready and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
             self._steps_since_rollout = 0
             self.rollout_batch()
@@ -311,8 +344,8 @@ class ImaginationRolloutCallback(BaseCallback):
 
     def fit_dynamics(self) -> dict[str, Any]:
         """Refit a learned model on the real buffer (``fit_replay_buffer``); logs ``imagination/model_*``."""
-        stats = self.dynamics.fit_replay_buffer(self.algo.replay_buffer, **self.model_train_kwargs)  # type: ignore[union-attr]
-        self._fitted = True
+        assert isinstance(self.dynamics, BufferFittedModel)
+        stats = self.dynamics.fit_replay_buffer(self.algo.replay_buffer, **self.model_train_kwargs)
         self._steps_since_fit = 0
         self.n_model_fits += 1
         self.logger.record("imagination/model_fits", self.n_model_fits)
@@ -424,14 +457,91 @@ class ImaginationRolloutCallback(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         buffer = self.algo.replay_buffer
-        assert isinstance(buffer, ImaginationReplayBuffer)
+        assert isinstance(buffer, ImaginationReplayBuffer) and self.schedule is not None
+        # SB3 calls train() right after this: its gradient_steps and tau are the schedule's for that call
+        self.schedule.lend(self.model, buffer.imagined_size() > 0)
         record = self.logger.record
         record("imagination/transitions", self.n_transitions)
         record("imagination/rollouts", self.n_rollouts_done)
         record("imagination/terminations", self.n_terminations)
         record("imagination/size", buffer.imagined_size())
-        record("imagination/real_sampled", buffer.n_real_sampled)
-        record("imagination/imagined_sampled", buffer.n_imagined_sampled)
+        record("imagination/real_sampled", self.schedule.n_real_sampled)
+        record("imagination/imagined_sampled", self.schedule.n_imagined_sampled)
         record("imagination/active", int(self.active))
+        record("imagination/gradient_steps", self.algo.gradient_steps)
         if self.n_transitions:
             record("imagination/reward_mean", self.last_reward_mean)
+
+    def _on_rollout_start(self) -> None:
+        if self.schedule is not None:
+            self.schedule.restore()  # after SB3's train(): the algorithm's own gradient_steps and tau
+
+    def _on_training_end(self) -> None:
+        if self.schedule is not None:
+            self.schedule.restore()
+            self.schedule.detach()  # no imagined row is trained on without an imagination callback
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # save / load
+    _STATE = (
+        "n_transitions",
+        "n_rollouts_done",
+        "n_terminations",
+        "n_real_episodes",
+        "n_model_fits",
+        "last_reward_mean",
+        "_episodes",
+        "_next_episode_id",
+        "_steps_since_rollout",
+        "_steps_since_fit",
+        "_seeded",
+    )
+
+    def save(self, path: str) -> None:
+        """
+        What the callback accumulates, so that a loaded callback goes on as this one would: its counters, the recorded
+        recent episodes (B_old, with the simulator states of their steps), the random streams of its start sampling;
+        a learned model of the callback's own (an :class:`~sb3_naf.dynamics.EnsembleModel`) beside it. Writes
+        ``<path>.pkl`` (and ``<path>_model.pt`` for an ensemble). The model and its buffer are saved with their own
+        ``save`` / ``save_replay_buffer``; the schedule is the model's. Not carried: the episodes in progress (SB3's
+        ``load`` resets the env, so the first steps after a resume start a new episode, as in SB3).
+
+        :param path: file stem
+        """
+        folder = os.path.dirname(path)
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+        state = {key: getattr(self, key) for key in self._STATE}
+        state["rng"] = self.rng.bit_generator.state
+        state["model_rng"] = None
+        if isinstance(self.dynamics, BufferFittedModel) and callable(getattr(self.dynamics, "save", None)):
+            self.dynamics.save(path + "_model.pt")  # type: ignore[attr-defined]
+            state["model_rng"] = getattr(getattr(self.dynamics, "np_random", None), "bit_generator", None)
+            state["model_rng"] = state["model_rng"].state if state["model_rng"] is not None else None
+        with open(path + ".pkl", "wb") as file:
+            pickle.dump(state, file)
+
+    def load(self, path: str) -> "ImaginationRolloutCallback":
+        """
+        Restore what :meth:`save` wrote (before ``learn``); an ensemble saved beside it is loaded into the model
+        object the callback was given (weights, fit state and random stream).
+
+        :param path: the stem given to :meth:`save`
+        :return: self
+        """
+        with open(path + ".pkl", "rb") as file:
+            state = pickle.load(file)
+        for key in self._STATE:
+            setattr(self, key, state[key])
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = state["rng"]
+        if os.path.exists(path + "_model.pt"):
+            if not isinstance(self.dynamics, BufferFittedModel):
+                raise ValueError(f"{path}_model.pt holds a learned model, but this callback was given {self.dynamics!r}")
+            termination_fn = getattr(self.dynamics, "termination_fn", None)
+            loaded = type(self.dynamics).load(path + "_model.pt", termination_fn=termination_fn)  # type: ignore[attr-defined]
+            own = {"termination_fn", "device"}
+            self.dynamics.__dict__.update({k: v for k, v in vars(loaded).items() if k not in own})
+            if state["model_rng"] is not None:
+                self.dynamics.np_random.bit_generator.state = state["model_rng"]  # type: ignore[attr-defined]
+        return self

@@ -5,6 +5,7 @@ whose ``sample()`` draws from both in a configured way. The algorithms' ``train(
 SAC and DDPG all train on imagined data through the same call they always make.
 """
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -14,17 +15,18 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_naf.common.schedule import ImaginationSchedule
+
 
 class ImaginationReplayBuffer(ReplayBuffer):
     """
     SB3's ``ReplayBuffer`` for the real transitions, plus a ring store for imagined ones that never evicts real data.
 
-    Sampling, two schedules (imagined data is used only once some is stored; until then every minibatch is real):
-
-    - ``imagined_per_real=l`` (the paper's Algorithm 2): ``sample()`` calls cycle through one real minibatch and
-      ``l`` imagined ones. With ``gradient_steps = I * (1 + l)`` per env step the algorithm does the paper's I updates
-      on real and I * l on imagined minibatches (:func:`paper_schedule` builds these arguments).
-    - ``real_ratio=r`` (MBPO): every minibatch holds ``round(r * batch_size)`` real rows and the rest imagined.
+    Which minibatch is real and which imagined is its :class:`~sb3_naf.common.schedule.ImaginationSchedule`'s
+    (Algorithm 2's ``imagined_per_real=l`` or MBPO's ``real_ratio=r``; :func:`paper_schedule` and
+    :func:`mbpo_schedule` build the algorithm's arguments). Imagined rows are sampled only while an imagination
+    callback is attached to the schedule and it is not switched off: a model without imagination that loads this
+    buffer (``load_replay_buffer``) trains on its real rows only, with a warning.
 
     Imagined rows are float32 (whatever the observation dtype), written in bulk by :meth:`add_imagined` (SB3's
     ``extend`` is a Python loop over ``add``); ``dones`` there are terminations only: the cut-off of a rollout after
@@ -40,10 +42,10 @@ class ImaginationReplayBuffer(ReplayBuffer):
     :param optimize_memory_usage: must be False
     :param handle_timeout_termination: SB3's timeout handling for the real part
     :param imagined_buffer_size: capacity of the imagined part in transitions (oldest overwritten first)
-    :param imagined_per_real: ``l``: imagined minibatches per real one (paper schedule); 0 with ``real_ratio``
-    :param real_ratio: fraction of real rows in each minibatch (MBPO schedule), or None for the paper schedule
-    :param tau_without_imagination: the per-update Polyak rate that :func:`paper_schedule` spread over each real
-        step's 1 + l updates (``tau=``), restored when imagination is switched off; None: tau was not spread
+    :param schedule: the update schedule (pass it in ``replay_buffer_kwargs``, so that the model saves it); None:
+        one built from ``imagined_per_real`` / ``real_ratio``
+    :param imagined_per_real: shorthand for ``schedule=ImaginationSchedule(imagined_per_real=l)``
+    :param real_ratio: shorthand for ``schedule=ImaginationSchedule(real_ratio=r)``; neither given: ``real_ratio=0.5``
     """
 
     def __init__(
@@ -56,9 +58,9 @@ class ImaginationReplayBuffer(ReplayBuffer):
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
         imagined_buffer_size: int = 100_000,
-        imagined_per_real: int = 0,
-        real_ratio: float | None = 0.5,
-        tau_without_imagination: float | None = None,
+        schedule: ImaginationSchedule | None = None,
+        imagined_per_real: int | None = None,
+        real_ratio: float | None = None,
     ) -> None:
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
@@ -69,15 +71,14 @@ class ImaginationReplayBuffer(ReplayBuffer):
             raise ValueError("ImaginationReplayBuffer does not support optimize_memory_usage=True")
         if imagined_buffer_size < 1:
             raise ValueError(f"imagined_buffer_size must be >= 1, got {imagined_buffer_size}")
-        if imagined_per_real < 0:
-            raise ValueError(f"imagined_per_real must be >= 0, got {imagined_per_real}")
-        if real_ratio is not None and not 0.0 <= real_ratio <= 1.0:
-            raise ValueError(f"real_ratio must be in [0, 1] or None, got {real_ratio}")
-        if (real_ratio is None) == (imagined_per_real == 0):
-            raise ValueError(
-                "choose one sampling schedule: imagined_per_real=l > 0 with real_ratio=None (the paper's: l imagined "
-                "minibatches per real one), or real_ratio=r with imagined_per_real=0 (MBPO's mixed minibatches)"
-            )
+        if schedule is None:
+            if imagined_per_real is None and real_ratio is None:
+                real_ratio = 0.5
+            schedule = ImaginationSchedule(imagined_per_real or 0, real_ratio)
+        elif imagined_per_real is not None or real_ratio is not None:
+            raise ValueError("pass either schedule= or imagined_per_real / real_ratio, not both")
+        if not isinstance(schedule, ImaginationSchedule):
+            raise TypeError(f"schedule must be an ImaginationSchedule, got {type(schedule).__name__}")
         super().__init__(
             buffer_size,
             observation_space,
@@ -88,12 +89,7 @@ class ImaginationReplayBuffer(ReplayBuffer):
             handle_timeout_termination=handle_timeout_termination,
         )
         self.imagined_buffer_size = int(imagined_buffer_size)
-        self.imagined_per_real = int(imagined_per_real)
-        self.real_ratio = real_ratio
-        self.tau_without_imagination = tau_without_imagination
-        #: False once imagination is switched off (``ImaginationRolloutCallback(stop_after_episodes=...)``): every
-        #: minibatch is then real, the stored imagined rows are no longer trained on
-        self.sample_imagined = True
+        self.schedule = schedule
         obs_dim, act_dim = int(np.prod(self.obs_shape)), self.action_dim
         self.imagined_observations = np.zeros((self.imagined_buffer_size, obs_dim), dtype=np.float32)
         self.imagined_next_observations = np.zeros((self.imagined_buffer_size, obs_dim), dtype=np.float32)
@@ -105,10 +101,27 @@ class ImaginationReplayBuffer(ReplayBuffer):
         self.imagined_full = False
         #: imagined transitions written so far (also those overwritten since)
         self.n_imagined_added = 0
-        #: rows sampled from each part (what ``imagination/real_sampled`` / ``imagined_sampled`` report)
-        self.n_real_sampled = 0
-        self.n_imagined_sampled = 0
-        self._calls = 0
+        self._warned_detached = False
+
+    @property
+    def imagined_per_real(self) -> int:
+        """l of the paper schedule (0 under ``real_ratio``)."""
+        return self.schedule.imagined_per_real
+
+    @property
+    def real_ratio(self) -> float | None:
+        """r of the MBPO schedule (None under the paper schedule)."""
+        return self.schedule.real_ratio
+
+    @property
+    def n_real_sampled(self) -> int:
+        """Real rows sampled so far (the schedule's count)."""
+        return self.schedule.n_real_sampled
+
+    @property
+    def n_imagined_sampled(self) -> int:
+        """Imagined rows sampled so far (the schedule's count)."""
+        return self.schedule.n_imagined_sampled
 
     def imagined_size(self) -> int:
         """Imagined transitions currently stored."""
@@ -171,96 +184,146 @@ class ImaginationReplayBuffer(ReplayBuffer):
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """
-        A minibatch by the configured schedule: real only until imagined data exists, and again once imagination is
-        switched off (:meth:`switch_off_imagination`).
+        A minibatch by the schedule: real rows only unless imagination is on and imagined rows exist.
 
         :param batch_size: rows
         :param env: the VecNormalize to normalise observations and rewards with, as in SB3
         :return: SB3's ``ReplayBufferSamples`` (``dones`` = terminations)
         """
-        if self.imagined_size() == 0 or not self.sample_imagined:
-            self.n_real_sampled += batch_size
+        has_imagined = self.imagined_size() > 0
+        if has_imagined and not self.schedule.attached and not self.schedule.switched_off and not self._warned_detached:
+            self._warned_detached = True
+            warnings.warn(
+                f"This ImaginationReplayBuffer stores {self.imagined_size()} imagined transitions, but no imagination "
+                "callback runs on the model that samples it: it trains on the real transitions only. (An "
+                "ImaginationRolloutCallback attaches the schedule when it starts.)",
+                UserWarning,
+                stacklevel=2,
+            )
+        n_real, n_imagined = self.schedule.split(batch_size, has_imagined)
+        if n_imagined == 0:
             return super().sample(batch_size, env=env)
-        if self.real_ratio is None:  # paper: 1 real minibatch, then imagined_per_real imagined ones
-            phase = self._calls % (1 + self.imagined_per_real)
-            self._calls += 1
-            if phase == 0:
-                self.n_real_sampled += batch_size
-                return super().sample(batch_size, env=env)
-            self.n_imagined_sampled += batch_size
+        if n_real == 0:
             return self._imagined_samples(batch_size, env)
-        n_real = round(self.real_ratio * batch_size)
-        parts = []
-        if n_real > 0:
-            parts.append(super().sample(n_real, env=env))
-        if batch_size - n_real > 0:
-            parts.append(self._imagined_samples(batch_size - n_real, env))
-        self.n_real_sampled += n_real
-        self.n_imagined_sampled += batch_size - n_real
-        if len(parts) == 1:
-            return parts[0]
-        real, imagined = parts
+        real, imagined = super().sample(n_real, env=env), self._imagined_samples(n_imagined, env)
         # the real part keeps SB3's dtypes (float64 observations of MuJoCo envs): imagined rows are cast to them
         return ReplayBufferSamples(*(th.cat([a, b.to(a.dtype)]) for a, b in zip(real[:5], imagined[:5], strict=True)))
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # buffers pickled (save_replay_buffer) before the switch-off existed load as still imagining
-        state.setdefault("sample_imagined", True)
-        state.setdefault("tau_without_imagination", None)
+        if "schedule" not in state:  # pickled before the schedule object: its fields become one
+            ratio, per_real = state.pop("real_ratio", None), state.pop("imagined_per_real", 0)
+            state.pop("tau_without_imagination", None)  # such a model saved tau / (1 + l) itself
+            schedule = ImaginationSchedule(per_real if ratio is None else 0, ratio)
+            schedule.switched_off = not state.pop("sample_imagined", True)
+            schedule.n_real_sampled = state.pop("n_real_sampled", 0)
+            schedule.n_imagined_sampled = state.pop("n_imagined_sampled", 0)
+            state.pop("_calls", None)
+            state["schedule"] = schedule
+        state.setdefault("_warned_detached", False)
         self.__dict__.update(state)
 
-    def switch_off_imagination(self, algorithm: Any) -> None:
-        """
-        Algorithm 2 without imagination from now on: every minibatch real, and under the paper's schedule the
-        algorithm's I * (1 + l) updates per env step back to I (``gradient_steps // (1 + l)``: the I * l imagined
-        updates are dropped, not replaced by real ones) with the Polyak rate that :func:`paper_schedule` spread
-        restored. Stored imagined rows are kept (their counters too) but no longer sampled.
 
-        :param algorithm: the SB3 off-policy algorithm training on this buffer (its ``gradient_steps`` and ``tau``
-            are set)
-        """
-        if not self.sample_imagined:
-            return
-        self.sample_imagined = False
-        if self.real_ratio is None and algorithm.gradient_steps > 0:  # -1: as many updates as env steps, kept
-            algorithm.gradient_steps = max(1, algorithm.gradient_steps // (1 + self.imagined_per_real))
-        if self.tau_without_imagination is not None and hasattr(algorithm, "tau"):
-            algorithm.tau = self.tau_without_imagination
+def bind_schedule(algorithm: Any) -> ImaginationSchedule:
+    """
+    The schedule the model owns, made the one its buffer samples by (an imagination callback calls this at set-up).
+
+    The model's copy (``replay_buffer_kwargs["schedule"]``, saved with ``model.save``) is the owner. A buffer
+    loaded with ``load_replay_buffer`` brings a pickled copy of its own: it is replaced by the model's (a warning
+    says so when the two differ, e.g. a buffer saved at another time than the model). A buffer built from the
+    ``imagined_per_real`` / ``real_ratio`` shorthand puts its schedule into the model's ``replay_buffer_kwargs``.
+
+    :param algorithm: an SB3 off-policy algorithm with an :class:`ImaginationReplayBuffer`
+    :return: the schedule
+    """
+    buffer = algorithm.replay_buffer
+    assert isinstance(buffer, ImaginationReplayBuffer)
+    kwargs = dict(algorithm.replay_buffer_kwargs or {})
+    owner = kwargs.get("schedule")
+    if owner is None:
+        for key in ("imagined_per_real", "real_ratio"):
+            kwargs.pop(key, None)
+        kwargs["schedule"] = buffer.schedule
+        algorithm.replay_buffer_kwargs = kwargs
+        return buffer.schedule
+    if owner is not buffer.schedule:
+        if not owner.state_equal(buffer.schedule):
+            warnings.warn(
+                f"The replay buffer's schedule ({buffer.schedule!r}) is not the model's ({owner!r}): the buffer was "
+                "saved at another time than the model. Training goes on with the model's",
+                UserWarning,
+                stacklevel=2,
+            )
+        buffer.schedule = owner
+    return owner
+
+
+def imagination_schedule(algorithm: Any) -> ImaginationSchedule | None:
+    """
+    :param algorithm: an SB3 off-policy algorithm
+    :return: the schedule its buffer samples by (None without an :class:`ImaginationReplayBuffer`)
+    """
+    buffer = getattr(algorithm, "replay_buffer", None)
+    return buffer.schedule if isinstance(buffer, ImaginationReplayBuffer) else None
 
 
 def paper_schedule(
     updates_per_step: int = 1, rollout_length: int = 10, imagined_buffer_size: int = 100_000, tau: float | None = None
 ) -> dict[str, Any]:
     """
-    Algorithm 2's update schedule as algorithm arguments: each env step, I updates on real minibatches and I * l on
-    imagined ones (``NAF("MlpPolicy", env, **paper_schedule(1, 10))``; also for TD3 / SAC / DDPG).
+    Algorithm 2's update schedule as algorithm arguments: I real minibatches per ``train()`` call (SB3's
+    ``gradient_steps``: one call per vectorised env step with ``train_freq=1``), and I * l imagined ones while an
+    imagination callback runs and imagined rows exist (``NAF("MlpPolicy", env, **paper_schedule(1, 10))``; also for
+    TD3 / SAC / DDPG). With one env that is the paper's I real and I * l imagined updates per env step; with ``n``
+    envs a call follows ``n`` real transitions, as for SB3's own ``gradient_steps``.
 
     Algorithm 2 moves the target network after every update, so with imagination it moves 1 + l times as far per
     real step as without. ``tau=`` (the per-update rate the algorithm would use without imagination, e.g. 0.005)
-    instead returns ``tau / (1 + l)``: the target network then moves per real step as it does without imagination
-    (benchmarks/acceleration.py's ``naf_imr_tau`` row measures both).
+    instead spreads it: ``tau / (1 + l)`` per update while imagining, so the target network moves per real step as it
+    does without imagination (benchmarks/acceleration.py's ``naf_imr_tau`` row measures both).
 
     :param updates_per_step: I
     :param rollout_length: l
     :param imagined_buffer_size: capacity of the imagined store
     :param tau: the Polyak rate to spread over the 1 + l updates of each real step; ``None``: the algorithm's own
         ``tau`` after every update (the paper's form)
-    :return: ``gradient_steps``, ``replay_buffer_class`` and ``replay_buffer_kwargs`` (and ``tau`` when given)
+    :return: ``gradient_steps`` (= I), ``replay_buffer_class`` and ``replay_buffer_kwargs`` (with the
+        :class:`~sb3_naf.common.schedule.ImaginationSchedule`), and ``tau`` when given
     """
-    if updates_per_step < 1 or rollout_length < 0:
-        raise ValueError(f"need updates_per_step >= 1 and rollout_length >= 0, got {updates_per_step}, {rollout_length}")
+    if updates_per_step < 1 or rollout_length < 1:
+        raise ValueError(f"need updates_per_step >= 1 and rollout_length >= 1, got {updates_per_step}, {rollout_length}")
+    if tau is not None and not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau must be in (0, 1], got {tau}")
     schedule: dict[str, Any] = {
-        "gradient_steps": updates_per_step * (1 + rollout_length),
+        "gradient_steps": int(updates_per_step),
         "replay_buffer_class": ImaginationReplayBuffer,
         "replay_buffer_kwargs": {
-            "imagined_per_real": rollout_length,
-            "real_ratio": None,
             "imagined_buffer_size": imagined_buffer_size,
+            "schedule": ImaginationSchedule(imagined_per_real=rollout_length, spread_tau=tau is not None),
         },
     }
     if tau is not None:
-        if not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {tau}")
-        schedule["tau"] = tau / (1 + rollout_length)
-        schedule["replay_buffer_kwargs"]["tau_without_imagination"] = tau
+        schedule["tau"] = tau
     return schedule
+
+
+def mbpo_schedule(real_ratio: float = 0.05, gradient_steps: int = 20, imagined_buffer_size: int = 400_000) -> dict[str, Any]:
+    """
+    MBPO's update schedule as algorithm arguments (Janner et al. 2019): ``gradient_steps`` updates per ``train()``
+    call, each minibatch ``round(real_ratio * B)`` real rows and the rest imagined once imagined rows exist.
+
+    :param real_ratio: fraction of real rows per minibatch [MBPO: 0.05]
+    :param gradient_steps: updates per ``train()`` call [MBPO: 20 policy updates per env step]
+    :param imagined_buffer_size: capacity of the imagined store [MBPO: rollouts of the last few model epochs; 400
+        rollouts per step x 1000 steps]
+    :return: ``gradient_steps``, ``replay_buffer_class`` and ``replay_buffer_kwargs`` (with the schedule)
+    """
+    if gradient_steps < 1:
+        raise ValueError(f"gradient_steps must be >= 1, got {gradient_steps}")
+    return {
+        "gradient_steps": int(gradient_steps),
+        "replay_buffer_class": ImaginationReplayBuffer,
+        "replay_buffer_kwargs": {
+            "imagined_buffer_size": imagined_buffer_size,
+            "schedule": ImaginationSchedule(real_ratio=real_ratio),
+        },
+    }

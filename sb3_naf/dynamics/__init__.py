@@ -4,16 +4,26 @@ learned probabilistic ensemble on observations (:class:`EnsembleModel`), and lea
 models on observations (:class:`TVLGModel`).
 """
 
-from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts, RewardExpansion, StepResult
+from sb3_naf.dynamics.base import (
+    BufferFittedModel,
+    DynamicsModel,
+    ImaginationStarts,
+    ImaginedRollouts,
+    LearnedDynamicsModel,
+    RewardExpansion,
+    StepResult,
+)
 from sb3_naf.dynamics.ensemble import EnsembleModel
 from sb3_naf.dynamics.mujoco_model import MujocoModel
 from sb3_naf.dynamics.tvlg import TVLGModel
 
 __all__ = [
+    "BufferFittedModel",
     "DynamicsModel",
     "EnsembleModel",
     "ImaginationStarts",
     "ImaginedRollouts",
+    "LearnedDynamicsModel",
     "MujocoModel",
     "RewardExpansion",
     "StepResult",

@@ -221,6 +221,10 @@ class DynamicsModel(ABC):
 
         return closed_loop_rollouts(starts.observations, starts.observations, policy, length, self.action_dim, step)
 
+    def prepare_imagination(self) -> None:  # noqa: B027  (an optional hook: most models have nothing to check)
+        """Check what :meth:`imagine` needs before the first rollout (called at an imagination callback's set-up);
+        raises there rather than mid-run. Nothing to check by default."""
+
     def final_reward_expansion(self, state: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         """
         A reward on the state reached after the last action (the appendix's r_{xx,T}); none by default.
@@ -230,6 +234,46 @@ class DynamicsModel(ABC):
         """
         n = getattr(self, "tangent_dim", self.state_dim)
         return 0.0, np.zeros(n), np.zeros((n, n))
+
+
+class LearnedDynamicsModel(DynamicsModel):
+    """
+    What a learned model adds to :class:`DynamicsModel`: whether it has a fit yet, and its own random numbers.
+
+    Subclass it for a model of your own; a missing method is then a ``TypeError`` when the model is built. An
+    imagination callback rolls out only once :attr:`is_fitted` is true and seeds an unseeded model (``user_seeded``
+    false) once from the algorithm's seed. A model fitted on the replay buffer by the callback subclasses
+    :class:`BufferFittedModel`; one fitted elsewhere (:class:`~sb3_naf.dynamics.TVLGModel`, refitted on episodes by
+    :class:`~sb3_naf.callbacks.LearnedILQGCallback`) subclasses this class directly.
+    """
+
+    #: whether the model has been fitted (subclasses keep it current, as an attribute or a property)
+    is_fitted: bool = False
+    #: True when the user gave the model a seed: a callback then leaves its random numbers alone
+    user_seeded: bool = False
+
+    @abstractmethod
+    def seed(self, seed: int | None = None) -> None:
+        """
+        Re-seed the model's random numbers (fits, sampled predictions).
+
+        :param seed: ``None``: fresh entropy
+        """
+
+
+class BufferFittedModel(LearnedDynamicsModel):
+    """A learned model that :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` refits on the real transitions of
+    the algorithm's replay buffer every ``model_train_freq`` env steps (:class:`~sb3_naf.dynamics.EnsembleModel`)."""
+
+    @abstractmethod
+    def fit_replay_buffer(self, buffer: Any, **fit_kwargs: Any) -> dict[str, Any]:
+        """
+        Fit on the real transitions of an SB3 replay buffer (stored: raw observations, actions scaled to [-1, 1]).
+
+        :param buffer: the algorithm's ``replay_buffer``
+        :param fit_kwargs: the callback's ``model_train_kwargs``
+        :return: scalar statistics of the fit, logged under ``imagination/model_<key>``
+        """
 
 
 def as_batch(states: np.ndarray, actions: np.ndarray, state_dim: int, action_dim: int) -> tuple[np.ndarray, np.ndarray]:

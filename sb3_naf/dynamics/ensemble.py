@@ -30,7 +30,7 @@ from torch.func import functional_call, grad, jacrev
 from torch.nn import functional as F
 
 from sb3_naf.common.env_util import registered_spec
-from sb3_naf.dynamics.base import DynamicsModel, RewardExpansion, StepResult, as_batch
+from sb3_naf.dynamics.base import BufferFittedModel, RewardExpansion, StepResult, as_batch
 from sb3_naf.dynamics.rewards import TerminationFn, never_terminates
 
 #: Version of the dict written by :meth:`EnsembleModel.save`.
@@ -263,7 +263,7 @@ def _import_class(path: str) -> type:
 # The model
 
 
-class EnsembleModel(DynamicsModel):
+class EnsembleModel(BufferFittedModel):
     """
     Probabilistic ensemble dynamics on observations (PETS / MBPO): x_{t+1} = x_t + delta, [delta, r] ~ N(mu_e, Sigma_e)
     of a random elite member e.
@@ -433,6 +433,11 @@ class EnsembleModel(DynamicsModel):
         actions = th.maximum(th.minimum(actions, high), low)
         inputs = th.cat([states, actions], dim=-1).to(dtype)
         return (inputs - self.input_mean.to(dtype)) / self.input_std.to(dtype)
+
+    @property
+    def is_fitted(self) -> bool:  # type: ignore[override]  # LearnedDynamicsModel's attribute, kept as `fitted` here
+        """Whether :meth:`fit` has run (``fitted``)."""
+        return self.fitted
 
     def _require_fitted(self) -> None:
         if not self.fitted:
