@@ -359,6 +359,7 @@ class EnsembleModel(BufferFittedModel):
         #: whether the seed came from the user (the constructor); an unseeded model may be seeded by the algorithm
         self.user_seeded = seed is not None
         init_seed, _ = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint32)
+        self.network: GaussianEnsembleNetwork | None = None
         self.seed(seed)
 
         self.in_dim = self.state_dim + self.action_dim
@@ -408,13 +409,21 @@ class EnsembleModel(BufferFittedModel):
     def seed(self, seed: int | None = None) -> None:
         """
         Re-seed the random numbers of :meth:`fit` (splits, bootstraps, shuffles) and :meth:`step` (elite choice,
-        Gaussian samples); the weights are not re-initialised.
+        Gaussian samples). A model not fitted yet also draws its initial weights anew from the seed, so that it is
+        the model built with that seed (an imagination callback seeds an unseeded model this way); a fitted model
+        keeps its weights.
 
         :param seed: ``None``: fresh entropy
         """
-        _, data_seed = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint32)
+        init_seed, data_seed = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint32)
         self._seed = seed
         self.np_random = np.random.default_rng(int(data_seed))
+        if getattr(self, "network", None) is not None and not self.fitted:
+            generator = th.Generator().manual_seed(int(init_seed))
+            fresh = GaussianEnsembleNetwork(
+                self.n_members, self.in_dim, self.out_dim, self.hidden_sizes, self.activation_fn, generator
+            )
+            self.network.load_state_dict(fresh.state_dict())
 
     # -----------------------------------------------------------------------------------------------------------------
     # Data
