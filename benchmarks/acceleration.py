@@ -9,7 +9,8 @@ Variants (``--variants``):
 - ``naf_imr``: NAF + ImR on the true model (``ImaginationRolloutCallback("true")``, l = ``--rollout-length``,
   Algorithm 2's schedule: each env step I = 1 update on a real and I * l on imagined minibatches)
 - ``naf_imr_tau``: ``naf_imr`` with the target network's Polyak rate spread over each real step's 1 + l updates
-  (``paper_schedule(1, l, tau=0.005)``: tau = 0.005 / (1 + l)), so it moves per real step as plain NAF's does
+  (``paper_schedule(1, l, tau=0.005)``: tau = 0.005 / (1 + l) per update while imagining), so it moves per real step
+  as plain NAF's does
 - ``naf_imr_mpc0.5``, ``naf_imr_mpc1``: ImR with MPC-0.5 / MPC-1 (the paper's "ImR,0.5" and "ImR,1" rows)
 - ``naf_imr_ensemble``: ImR on a learned probabilistic NN ensemble (``EnsembleModel``), refitted every 1000 steps
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule

@@ -217,10 +217,11 @@ DIFFERENCES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ),
     (
         "Algorithm 2's schedule with I = 1 in the benchmarks: per real step 1 update on a real and l = 10 on imagined "
-        "minibatches (gradient_steps = 11), cycled by the buffer; the paper's I = 5 would be 5 + 50. The learned_models "
-        "rows marked l = 3 / l = 1 (not in the paper) use 1 + l updates per real step.",
+        "minibatches (the schedule makes the train() call 11 updates while imagined rows exist; before, 1), one real "
+        "then l imagined in turn; the paper's I = 5 would be 5 + 50. The learned_models rows marked l = 3 / l = 1 (not "
+        "in the paper) use 1 + l updates per real step.",
         (
-            ("sb3_naf/common/buffers.py", '"gradient_steps": updates_per_step * (1 + rollout_length)'),
+            ("sb3_naf/common/schedule.py", "return real_updates * (1 + self.imagined_per_real)"),
             ("benchmarks/acceleration.py", "paper_schedule(1, length, tau=tau)"),
         ),
     ),
@@ -228,7 +229,7 @@ DIFFERENCES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
         "Target-rate option (not in the paper): `paper_schedule(..., tau=0.005)` spreads the Polyak rate over the "
         "1 + l updates of a real step (tau / (1 + l)), so the target moves per real step as without imagination "
         "(acceleration.py's `_tau` variants); the paper's form, tau after every update, is the default.",
-        (("sb3_naf/common/buffers.py", 'schedule["tau"] = tau / (1 + rollout_length)'),),
+        (("sb3_naf/common/schedule.py", "return tau / (1 + self.imagined_per_real)"),),
     ),
     (
         "Imagination rollouts: m = 10 rollouts of l = 10 steps every k = 10 real steps, started from the last 5 real "
