@@ -18,6 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from sb3_naf.callbacks.diagnostics import bellman_targets, rollout_errors
 from sb3_naf.common.buffers import ImaginationReplayBuffer, bind_schedule
 from sb3_naf.common.env_util import TRANSPARENT_VEC_WRAPPERS, vec_env_layers
 from sb3_naf.common.schedule import ImaginationSchedule
@@ -34,7 +35,7 @@ from sb3_naf.dynamics.base import (
 Schedule = int | Callable[[int], int]
 
 # Keys of the streams derived from the seed (sb3_naf.common.utils.derive_seed).
-_SEED_STARTS, _SEED_NOISE, _SEED_DYNAMICS = 11, 12, 13
+_SEED_STARTS, _SEED_NOISE, _SEED_DYNAMICS, _SEED_DIAGNOSTICS = 11, 12, 13, 14
 
 
 class _Start(NamedTuple):
@@ -99,6 +100,15 @@ class ImaginationRolloutCallback(BaseCallback):
         buffer every this many env steps (summed over envs; first fit at ``learning_starts``); rollouts wait for the
         first fit. A :class:`~sb3_naf.dynamics.LearnedDynamicsModel` fitted elsewhere (TVLG) imagines once fitted
     :param model_train_kwargs: keyword arguments of ``fit_replay_buffer``
+    :param model_error_freq: diagnostics of a learned model on a MuJoCo env (in-process envs): every this many rollout
+        batches, the batch's starts and actions are also stepped on the true simulator, and the error per rollout step
+        k is logged (``imagination/model_error_k<k>``: RMS of (imagined - true) next observation over rollouts and
+        dimensions, in units of the real observations' std; ``imagination/reward_error_k<k>``: mean absolute reward
+        error; ``imagination/disagreement_k<k>`` for an ensemble), kept in :attr:`model_errors`. None: off; off by
+        itself where there is no simulator [sb3_naf: 10, about a tenth of a true-model rollout's cost per batch]
+    :param target_freq: every this many env steps, the Bellman targets on a real and an imagined minibatch are logged
+        (``imagination/target_q_real``, ``target_q_imagined``, and their largest absolute values ``..._absmax``),
+        kept in :attr:`target_stats`; 0: off [sb3_naf: 1000, two forward passes]
     :param seed: seed of the start sampling, the rollouts' noise and an unseeded learned model (default: the
         algorithm's seed; None: OS entropy). Same seed, same run: the buffers are reproduced bit for bit
     :param verbose: 1 prints one line per batch
@@ -114,10 +124,16 @@ class ImaginationRolloutCallback(BaseCallback):
         stop_after_episodes: int | None = None,
         model_train_freq: int = 1000,
         model_train_kwargs: dict[str, Any] | None = None,
+        model_error_freq: int | None = 10,
+        target_freq: int = 1000,
         seed: int | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        if model_error_freq is not None and model_error_freq < 1:
+            raise ValueError(f"model_error_freq must be >= 1 or None, got {model_error_freq}")
+        if target_freq < 0:
+            raise ValueError(f"target_freq must be >= 0, got {target_freq}")
         if not (dynamics == "true" or isinstance(dynamics, DynamicsModel)):
             raise ValueError(f"dynamics must be 'true' or a DynamicsModel, got {dynamics!r}")
         for name, value in (("rollout_length", rollout_length), ("n_rollouts", n_rollouts), ("rollout_freq", rollout_freq)):
@@ -137,12 +153,25 @@ class ImaginationRolloutCallback(BaseCallback):
         self.model_train_freq = int(model_train_freq)
         self.model_train_kwargs = dict(model_train_kwargs or {})
         self.seed = seed
+        self.model_error_freq = model_error_freq
+        self.target_freq = int(target_freq)
+        #: one entry per diagnosed batch: ``{"num_timesteps", "observation", "reward", "count", "disagreement"}``
+        #: (arrays over rollout steps k = 1..l)
+        self.model_errors: list[dict[str, Any]] = []
+        #: one entry per target check: ``{"num_timesteps", "real_mean", "imagined_mean", "real_absmax", "imagined_absmax"}``
+        self.target_stats: list[dict[str, float]] = []
+        #: the true simulator that records the real states for the model-error diagnostics (learned models only)
+        self._truth: DynamicsModel | None = None
+        self._steps_since_target = 0
+        self._diagnostics_rng = np.random.default_rng(0)
         #: counters (also logged)
         self.n_transitions = 0
         self.n_rollouts_done = 0
         self.n_terminations = 0
         self.n_real_episodes = 0
         self.n_model_fits = 0
+        #: rollout batches made (the model-error diagnostics run on every model_error_freq-th)
+        self.n_batches = 0
         self.last_reward_mean = float("nan")
         self._envs: list[Any] = []
         self._episodes: deque[tuple[int, list[_Start]]] = deque()
@@ -208,11 +237,36 @@ class ImaginationRolloutCallback(BaseCallback):
         self.dynamics.prepare_imagination()  # unreproducible wrappers: fail at set-up
         if self.dynamics.records_simulator_state:
             self._envs = in_process_envs(env, "ImaginationRolloutCallback, which records simulator states,")
+        else:
+            self._truth = self._true_simulator(env)
         if not self._seeded:  # once: a second learn() goes on with the streams (and a restored callback with its own)
             self._seeded = True
             self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))
+            self._diagnostics_rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_DIAGNOSTICS))
             if isinstance(self.dynamics, LearnedDynamicsModel) and not self.dynamics.user_seeded:
                 self.dynamics.seed(derive_seed(self.base_seed, _SEED_DYNAMICS))
+
+    def _true_simulator(self, env: Any) -> DynamicsModel | None:
+        """The true MuJoCo model of the training env for the model-error diagnostics (None where there is none)."""
+        if self.model_error_freq is None:
+            return None
+        from sb3_naf.dynamics.mujoco_model import MujocoModel
+
+        try:
+            envs = in_process_envs(env, "the model-error diagnostics")
+            truth = MujocoModel(envs[0], require_reward=False)
+            truth.prepare_imagination()
+        except (TypeError, ValueError):  # not MuJoCo, a SubprocVecEnv, wrappers imagination cannot reproduce: no truth
+            return None
+        self._envs = envs
+        return truth
+
+    @property
+    def _recorder(self) -> DynamicsModel | None:
+        """The model that records each real step's simulator state: the true model, or the diagnostics' simulator."""
+        if self.dynamics is not None and self.dynamics.records_simulator_state:
+            return self.dynamics
+        return self._truth
 
     def _check_dynamics(self, dynamics: DynamicsModel, env: Any) -> None:
         if not isinstance(dynamics, LearnedDynamicsModel) and callable(getattr(dynamics, "fit_replay_buffer", None)):
@@ -248,8 +302,8 @@ class ImaginationRolloutCallback(BaseCallback):
         last = model._last_original_obs if model._vec_normalize_env is not None else model._last_obs
         obs = np.asarray(last)
         for i in range(n_envs):
-            if self.dynamics is not None and self.dynamics.records_simulator_state:
-                self._last_records[i] = self.dynamics.record_state(self._envs[i])
+            if self._recorder is not None:
+                self._last_records[i] = self._recorder.record_state(self._envs[i])
             if fresh:
                 self._add_start(i, _Start(obs[i].copy(), 0, self._last_records[i], None, None, True))
             else:  # continuing mid-episode (reset_num_timesteps=False): the step before is unknown, so this observation
@@ -284,8 +338,8 @@ class ImaginationRolloutCallback(BaseCallback):
         new_obs = np.asarray(vec_normalize.get_original_obs() if vec_normalize is not None else self.locals["new_obs"])
         for i, done in enumerate(dones):
             record = previous = None
-            if self.dynamics is not None and self.dynamics.records_simulator_state:
-                record, previous = self.dynamics.record_state(self._envs[i]), self._last_records[i]
+            if self._recorder is not None:
+                record, previous = self._recorder.record_state(self._envs[i]), self._last_records[i]
                 self._last_records[i] = record
             if done:  # new_obs is the first observation of the next episode (DummyVecEnv resets at once)
                 self.n_real_episodes += 1
@@ -321,6 +375,7 @@ class ImaginationRolloutCallback(BaseCallback):
         # per imagined row trained on do not change with n_envs; model_train_freq counts real transitions
         self._steps_since_rollout += 1
         self._steps_since_fit += len(self.locals["dones"])
+        self._steps_since_target += len(self.locals["dones"])
         model = self.algo
         if not self.active:
             # Off means off: every minibatch real, I updates per train() call (the schedule's switch-off is saved with
@@ -340,6 +395,9 @@ class ImaginationRolloutCallback(BaseCallback):
         if ready and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
             self._steps_since_rollout = 0
             self.rollout_batch()
+        if self.target_freq and self._steps_since_target >= self.target_freq:
+            self._steps_since_target = 0
+            self._log_targets()
         return True
 
     def fit_dynamics(self) -> dict[str, Any]:
@@ -426,8 +484,51 @@ class ImaginationRolloutCallback(BaseCallback):
             return None
         assert self.dynamics is not None
         rollouts = self.dynamics.imagine(starts, self._policy(m), length)
+        due = self._truth is not None and self.n_batches % self.model_error_freq == 0  # type: ignore[operator]
+        self.n_batches += 1
+        if due:
+            self._log_model_errors(starts, rollouts)
         self._write(rollouts)
         return rollouts
+
+    def _log_model_errors(self, starts: ImaginationStarts, rollouts: ImaginedRollouts) -> None:
+        """The learned rollouts against the true simulator from the same starts under the same actions."""
+        assert self._truth is not None
+        buffer = self.algo.replay_buffer
+        assert buffer is not None
+        n = buffer.size() * buffer.n_envs
+        real_std = buffer.observations[: buffer.size()].reshape(n, -1).std(axis=0)
+        errors = rollout_errors(rollouts, self._truth, starts, real_std, self.dynamics)
+        entry = {"num_timesteps": self.model.num_timesteps, **errors._asdict()}
+        self.model_errors.append(entry)
+        for k in range(len(errors.observation)):
+            if np.isfinite(errors.observation[k]):
+                self.logger.record(f"imagination/model_error_k{k + 1}", float(errors.observation[k]))
+                self.logger.record(f"imagination/reward_error_k{k + 1}", float(errors.reward[k]))
+            if np.isfinite(errors.disagreement[k]):
+                self.logger.record(f"imagination/disagreement_k{k + 1}", float(errors.disagreement[k]))
+
+    def _log_targets(self) -> None:
+        """Bellman targets on a real and an imagined minibatch (the schedule's counters are not touched)."""
+        buffer = self.algo.replay_buffer
+        assert isinstance(buffer, ImaginationReplayBuffer)
+        if buffer.imagined_size() == 0 or buffer.size() == 0:
+            return
+        env = self.model._vec_normalize_env
+        batch_size = self.algo.batch_size
+        real = bellman_targets(self.model, buffer.peek(batch_size, False, self._diagnostics_rng, env))
+        imagined = bellman_targets(self.model, buffer.peek(batch_size, True, self._diagnostics_rng, env))
+        entry = {
+            "num_timesteps": float(self.model.num_timesteps),
+            "real_mean": float(real.mean()),
+            "imagined_mean": float(imagined.mean()),
+            "real_absmax": float(real.abs().max()),
+            "imagined_absmax": float(imagined.abs().max()),
+        }
+        self.target_stats.append(entry)
+        for key in ("real_mean", "imagined_mean", "real_absmax", "imagined_absmax"):
+            part, stat = key.split("_")
+            self.logger.record(f"imagination/target_q_{part}" + ("" if stat == "mean" else "_absmax"), entry[key])
 
     def _write(self, rollouts: ImaginedRollouts) -> None:
         buffer = self.algo.replay_buffer
@@ -495,6 +596,10 @@ class ImaginationRolloutCallback(BaseCallback):
         "_steps_since_rollout",
         "_steps_since_fit",
         "_seeded",
+        "n_batches",
+        "_steps_since_target",
+        "model_errors",
+        "target_stats",
     )
 
     def save(self, path: str) -> None:
@@ -513,6 +618,7 @@ class ImaginationRolloutCallback(BaseCallback):
             os.makedirs(folder, exist_ok=True)
         state = {key: getattr(self, key) for key in self._STATE}
         state["rng"] = self.rng.bit_generator.state
+        state["diagnostics_rng"] = self._diagnostics_rng.bit_generator.state
         state["model_rng"] = None
         if isinstance(self.dynamics, BufferFittedModel) and callable(getattr(self.dynamics, "save", None)):
             self.dynamics.save(path + "_model.pt")  # type: ignore[attr-defined]
@@ -535,6 +641,8 @@ class ImaginationRolloutCallback(BaseCallback):
             setattr(self, key, state[key])
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
+        self._diagnostics_rng = np.random.default_rng()
+        self._diagnostics_rng.bit_generator.state = state["diagnostics_rng"]
         if os.path.exists(path + "_model.pt"):
             if not isinstance(self.dynamics, BufferFittedModel):
                 raise ValueError(f"{path}_model.pt holds a learned model, but this callback was given {self.dynamics!r}")

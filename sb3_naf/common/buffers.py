@@ -170,8 +170,38 @@ class ImaginationReplayBuffer(ReplayBuffer):
         self.imagined_full = self.imagined_full or self.imagined_pos + n >= self.imagined_buffer_size
         self.imagined_pos = int((self.imagined_pos + n) % self.imagined_buffer_size)
 
-    def _imagined_samples(self, batch_size: int, env: VecNormalize | None) -> ReplayBufferSamples:
-        inds = np.random.randint(0, self.imagined_size(), size=batch_size)
+    def peek(
+        self, batch_size: int, imagined: bool, rng: np.random.Generator, env: VecNormalize | None = None
+    ) -> ReplayBufferSamples:
+        """
+        A minibatch of one part, drawn with ``rng``, for diagnostics: neither the schedule's counters nor numpy's
+        global generator (which SB3's sampling uses) are touched, so looking changes no training run.
+
+        :param batch_size: rows
+        :param imagined: the imagined part (else the real one)
+        :param rng: the generator of the row indices
+        :param env: the VecNormalize to normalise with, as in :meth:`sample`
+        :return: the rows as :meth:`sample` returns them
+        """
+        if imagined:
+            return self._imagined_samples(batch_size, env, rng.integers(0, self.imagined_size(), size=batch_size))
+        inds = rng.integers(0, self.buffer_size if self.full else self.pos, size=batch_size)
+        envs = rng.integers(0, self.n_envs, size=batch_size)
+        dones = self.dones[inds, envs] * (1 - self.timeouts[inds, envs])  # SB3's: timeouts are not terminations
+        data = (
+            self._normalize_obs(self.observations[inds, envs], env),
+            self.actions[inds, envs],
+            self._normalize_obs(self.next_observations[inds, envs], env),
+            dones.reshape(-1, 1),
+            self._normalize_reward(self.rewards[inds, envs].reshape(-1, 1), env),
+        )
+        return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def _imagined_samples(
+        self, batch_size: int, env: VecNormalize | None, inds: np.ndarray | None = None
+    ) -> ReplayBufferSamples:
+        if inds is None:
+            inds = np.random.randint(0, self.imagined_size(), size=batch_size)
         obs_shape = (batch_size, *self.obs_shape)
         data = (
             self._normalize_obs(self.imagined_observations[inds].reshape(obs_shape), env),

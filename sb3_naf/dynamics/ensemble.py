@@ -741,6 +741,21 @@ class EnsembleModel(BufferFittedModel):
             return next_obs, rewards, out_var[:, : self.state_dim], out_var[:, self.state_dim]
         return next_obs, rewards
 
+    def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """
+        How much the elites disagree on the next observation: the std over elites of their mean predictions, per
+        observation dimension in units of the fitted targets' std, averaged over the dimensions (epistemic spread;
+        MBPO's and MOPO's measure of where the data ends).
+
+        :param states: (B, obs_dim)
+        :param actions: (B, action_dim), env units
+        :return: (B,)
+        """
+        states, actions = self._check(states, actions)
+        mean, _ = self._elite_outputs(states, actions)
+        scale = self.target_std[: self.state_dim].double().cpu().numpy()
+        return np.mean(mean[:, :, : self.state_dim].std(axis=0) / scale, axis=1)
+
     def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
         """
         One model step per row: a random elite's Gaussian sampled (MBPO), or the elite mean with ``deterministic``.

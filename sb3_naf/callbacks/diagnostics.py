@@ -1,0 +1,114 @@
+"""
+Diagnostics of imagination with learned models: how far a learned model's rollouts drift from the true simulator
+from the same starts under the same actions, how much an ensemble's members disagree along them, and what the value
+targets on imagined rows are against those on real rows. Measured before any fix is tuned (DESIGN.md: diagnose
+before tuning); :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` logs them under ``imagination/``.
+"""
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts
+
+
+class RolloutErrors(NamedTuple):
+    """Errors of imagined rollouts against the true simulator, per rollout step k = 1..l (index k - 1)."""
+
+    #: (l,) RMS over rollouts and observation dimensions of (imagined - true) / std of the real observations
+    observation: np.ndarray
+    #: (l,) mean |imagined reward - true reward|
+    reward: np.ndarray
+    #: (l,) rollouts compared at each step (both still running)
+    count: np.ndarray
+    #: (l,) mean over rollouts of the ensemble members' disagreement (NaN for a model without members)
+    disagreement: np.ndarray
+
+
+def replay_actions(actions: np.ndarray) -> Any:
+    """
+    A rollout policy that plays back recorded actions: at its t-th call, rollout i gets ``actions[i, t]``.
+
+    :param actions: (m, l, action_dim), env units
+    :return: (obs, rollout indices) -> (len(indices), action_dim)
+    """
+    calls = [0]
+
+    def policy(obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        t = calls[0]
+        calls[0] += 1
+        return actions[idx, t]
+
+    return policy
+
+
+def rollout_errors(
+    imagined: ImaginedRollouts,
+    truth_model: DynamicsModel,
+    starts: ImaginationStarts,
+    observation_std: np.ndarray,
+    learned_model: Any = None,
+) -> RolloutErrors:
+    """
+    Step the true simulator from the starts of ``imagined`` with its actions (open loop) and compare step by step.
+
+    :param imagined: the learned model's rollouts, arrays (m, l, ...)
+    :param truth_model: the true simulator (a :class:`~sb3_naf.dynamics.MujocoModel` that recorded the starts)
+    :param starts: the starts both began from (with the simulator records the true model needs)
+    :param observation_std: (obs_dim,) per-dimension std of the real observations, the error's scale
+    :param learned_model: the learned model, for its members' disagreement (a model with ``disagreement``)
+    :return: the errors per step k
+    """
+    length = imagined.actions.shape[1]
+    truth = truth_model.imagine(starts, replay_actions(imagined.actions), length)
+    both = imagined.valid & truth.valid  # (m, l): both rollouts still running at step k
+    m = len(both)
+    scale = np.maximum(np.asarray(observation_std, dtype=np.float64).reshape(-1), 1e-8)
+    diff = (imagined.next_observations.reshape(m, length, -1) - truth.next_observations.reshape(m, length, -1)) / scale
+    obs_error = np.full(length, np.nan)
+    reward_error = np.full(length, np.nan)
+    disagreement = np.full(length, np.nan)
+    count = both.sum(axis=0)
+    member_spread = getattr(learned_model, "disagreement", None)
+    for k in range(length):
+        rows = both[:, k]
+        if not rows.any():
+            continue
+        obs_error[k] = float(np.sqrt(np.mean(diff[rows, k] ** 2)))
+        reward_error[k] = float(np.mean(np.abs(imagined.rewards[rows, k] - truth.rewards[rows, k])))
+        if callable(member_spread):
+            obs_k = imagined.observations.reshape(m, length, -1)[rows, k]
+            disagreement[k] = float(np.mean(member_spread(obs_k, imagined.actions[rows, k])))
+    return RolloutErrors(obs_error, reward_error, count, disagreement)
+
+
+@th.no_grad()
+def bellman_targets(algorithm: Any, batch: ReplayBufferSamples) -> th.Tensor:
+    """
+    The targets y = r + gamma (1 - terminated) V'(s') the algorithm regresses its Q onto, for a sampled minibatch.
+
+    V' is the algorithm's own: NAF's target value network; TD3 / DDPG: the smaller target critic at the target actor's
+    action (without TD3's smoothing noise); SAC: the smaller target critic at a sampled action minus the entropy term.
+
+    :param algorithm: NAF, TD3, DDPG or SAC
+    :param batch: a minibatch as the buffer samples it (normalised under VecNormalize, as the algorithm sees it)
+    :return: (B,) targets
+    """
+    next_obs = batch.next_observations
+    if hasattr(algorithm, "naf_net_target"):
+        next_values = algorithm.naf_net_target.value(next_obs).reshape(-1)
+    elif hasattr(algorithm, "ent_coef_tensor") or hasattr(algorithm, "log_ent_coef"):  # SAC
+        actions, log_prob = algorithm.actor.action_log_prob(next_obs)
+        q = th.cat(algorithm.critic_target(next_obs, actions), dim=1).min(dim=1).values
+        ent_coef = th.exp(algorithm.log_ent_coef) if algorithm.log_ent_coef is not None else algorithm.ent_coef_tensor
+        next_values = q - ent_coef.reshape(-1) * log_prob.reshape(-1)
+    elif hasattr(algorithm, "actor_target"):  # TD3, DDPG
+        actions = algorithm.actor_target(next_obs)
+        next_values = th.cat(algorithm.critic_target(next_obs, actions), dim=1).min(dim=1).values
+    else:
+        raise TypeError(f"No value target known for {type(algorithm).__name__}")
+    rewards, dones = batch.rewards.reshape(-1), batch.dones.reshape(-1)
+    discounts = batch.discounts.reshape(-1) if batch.discounts is not None else algorithm.gamma
+    return rewards + (1.0 - dones) * discounts * next_values.to(rewards.dtype)

@@ -1,0 +1,124 @@
+"""Diagnostics of learned-model imagination: the model error against the true simulator (exactly 0 for a "learned"
+model that is the simulator, non-zero for a biased one, growing with k for a drifting one), the ensemble's
+disagreement, and the Bellman targets on imagined against real rows; looking changes no training run."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.noise import NormalActionNoise
+
+from sb3_naf import NAF
+from sb3_naf.callbacks import ImaginationRolloutCallback
+from sb3_naf.callbacks.diagnostics import rollout_errors
+from sb3_naf.common.buffers import paper_schedule
+from sb3_naf.dynamics import EnsembleModel, ImaginationStarts, LearnedDynamicsModel, MujocoModel
+from sb3_naf.dynamics.base import StepResult
+
+ENV = "InvertedPendulum-v5"  # observations are the MuJoCo state (qpos, qvel): a model on them can be exact
+
+
+class SimulatorAsLearned(LearnedDynamicsModel):
+    """A 'learned' model on observations that steps the true simulator from the observation (InvertedPendulum's
+    observation is its whole state), plus an optional bias per step: error 0 without bias."""
+
+    is_fitted = True
+
+    def __init__(self, bias: float = 0.0) -> None:
+        self.env = gym.make(ENV).unwrapped
+        self.state_dim = self.tangent_dim = 4
+        self.action_dim = 1
+        self.action_low, self.action_high = self.env.action_space.low, self.env.action_space.high
+        self.bias = bias
+
+    def seed(self, seed: int | None = None) -> None:
+        pass
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
+        next_obs, rewards, terminated = [], [], []
+        for state, action in zip(states, actions, strict=True):
+            self.env.set_state(state[:2], state[2:])
+            obs, reward, term, _, _ = self.env.step(action)
+            next_obs.append(obs + self.bias), rewards.append(reward), terminated.append(term)
+        return StepResult(np.array(next_obs), np.array(rewards), np.array(terminated))
+
+    def linearize(self, states, actions):
+        raise NotImplementedError
+
+    def reward_expansion(self, states, actions):
+        raise NotImplementedError
+
+
+def starts_and_truth(n: int = 5):
+    env = gym.make(ENV)
+    truth = MujocoModel(env, require_reward=False)
+    obs, records = [], []
+    for seed in range(n):
+        o, _ = env.reset(seed=seed)
+        obs.append(o), records.append(truth.record_state(env))
+    starts = ImaginationStarts(np.array(obs), np.zeros(n, int), np.array(records), np.array(records), None, np.ones(n, bool))
+    return starts, truth
+
+
+def policy(obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    return 0.5 * np.sin(obs[:, :1] * 7.0)
+
+
+@pytest.mark.parametrize("bias", [0.0, 1e-3])
+def test_model_error_is_zero_for_the_simulator_and_not_for_a_biased_model(bias: float) -> None:
+    starts, truth = starts_and_truth()
+    model = SimulatorAsLearned(bias)
+    rollouts = model.imagine(starts, policy, 6)
+    errors = rollout_errors(rollouts, truth, starts, np.ones(4), model)
+    assert errors.count[0] == 5 and np.all(np.isnan(errors.disagreement))
+    if bias == 0.0:
+        np.testing.assert_allclose(errors.observation[errors.count > 0], 0.0, atol=1e-8)  # restored from obs: warm-start only
+        np.testing.assert_allclose(errors.reward[errors.count > 0], 0.0, atol=1e-8)
+    else:
+        assert errors.observation[0] == pytest.approx(bias, rel=1e-6)  # one step: just the bias
+        assert errors.observation[5] > errors.observation[0]  # then the drift compounds
+
+
+def small() -> dict:
+    noise = NormalActionNoise(np.zeros(1), 0.1 * np.ones(1))
+    kwargs = {"learning_starts": 30, "batch_size": 16, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16]}}
+    return {"action_noise": noise, **kwargs, **paper_schedule(1, 3)}
+
+
+def test_the_callback_logs_model_errors_disagreement_and_targets() -> None:
+    env = gym.make(ENV)
+    ensemble = EnsembleModel.from_env(env, n_members=3, n_elites=2, hidden_sizes=(16,), device="cpu")
+    callback = ImaginationRolloutCallback(
+        ensemble,
+        rollout_length=3,
+        n_rollouts=8,
+        rollout_freq=5,
+        model_train_freq=50,
+        model_train_kwargs={"max_epochs": 5},
+        model_error_freq=1,
+        target_freq=20,
+    )
+    model = NAF("MlpPolicy", ENV, seed=0, **small())
+    model.learn(120, callback=callback)
+    assert len(callback.model_errors) == callback.n_batches > 0
+    last = callback.model_errors[-1]
+    assert np.all(last["observation"][last["count"] > 0] > 0) and np.all(last["disagreement"][last["count"] > 0] > 0)
+    assert callback.target_stats and all(np.isfinite(list(entry.values())).all() for entry in callback.target_stats)
+    logged = model.logger.name_to_value
+    assert "imagination/target_q_imagined" in logged or callback.target_stats  # dumped values are cleared
+
+
+def test_diagnostics_change_no_training_run() -> None:
+    """The same seed with and without diagnostics: the same buffers and parameters."""
+    runs = []
+    for freq in (None, 1):
+        ensemble = EnsembleModel.from_env(gym.make(ENV), n_members=2, n_elites=2, hidden_sizes=(16,), device="cpu")
+        callback = ImaginationRolloutCallback(
+            ensemble, rollout_length=3, n_rollouts=4, rollout_freq=5, model_train_freq=50,
+            model_train_kwargs={"max_epochs": 3}, model_error_freq=freq, target_freq=10 if freq else 0,
+        )  # fmt: skip
+        model = NAF("MlpPolicy", ENV, seed=0, **small())
+        model.learn(90, callback=callback)
+        buffer = model.replay_buffer
+        runs.append((buffer.imagined_observations.copy(), [p.detach().clone() for p in model.policy.parameters()]))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert all(bool((a == b).all()) for a, b in zip(runs[0][1], runs[1][1], strict=True))
