@@ -160,8 +160,9 @@ def test_save_and_load_restore_the_store_the_controller_and_the_fit(tmp_path) ->
     restored = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2).load(path)
     for got, want in zip(restored.store.arrays(), callback.store.arrays(), strict=True):
         np.testing.assert_array_equal(got, want)
-    for name in ("x_hat", "u_hat", "k", "K", "cov"):
+    for name in ("x_hat", "u_hat", "k", "K", "cov", "action_low", "action_high"):
         np.testing.assert_array_equal(getattr(restored.lg_controller, name), getattr(callback.lg_controller, name))
+    assert restored.lg_controller.clip and callback.lg_controller.clip  # it acts within the env's bounds
     np.testing.assert_array_equal(restored.dynamics.F, callback.dynamics.F)
     assert restored.kl.epsilon == callback.kl.epsilon and restored.n_fits == callback.n_fits
     # learning goes on from the restored state
@@ -250,3 +251,82 @@ def test_same_seed_same_replay_buffer_with_ilqg_episodes() -> None:
     np.testing.assert_array_equal(obs_a, obs_b)
     np.testing.assert_array_equal(act_a, act_b)
     assert not np.array_equal(act_a[: len(act_c)], act_c[: len(act_a)])
+
+
+@pytest.mark.parametrize("failure", ["non_finite", "finite"])
+def test_a_failed_kl_step_leaves_epsilon_unchanged_at_the_next_refit(failure: str) -> None:
+    """
+    A failed KL step returns the previous controller, so the next refit has no step to judge: the epsilon adjustment
+    is skipped (and counted). Before, a step on non-finite dynamics returned NaN expected rewards and the next refit
+    raised in adjust_epsilon; a finite failure (no negative-definite Q_uu up to eta_max) predicted no improvement
+    and shrank epsilon tenfold, although the controller never changed.
+    """
+    model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
+    callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2)
+    model.learn(100, callback=callback)
+    assert callback.lg_controller is not None and callback.kl.n_failures == 0
+    step = callback.kl.step
+    calls: list[dict] = []
+
+    def first_step_fails(F, f, covariance, expansion, previous, x0_mean, x0_covariance):
+        calls.append({"epsilon": callback.kl.epsilon, "previous": previous})
+        if len(calls) > 1:
+            return step(F, f, covariance, expansion, previous, x0_mean, x0_covariance)
+        if failure == "non_finite":
+            return step(np.full_like(F, np.nan), f, covariance, expansion, previous, x0_mean, x0_covariance)
+
+        def convex_in_u(x, u):  # Q~_uu positive definite for every eta up to eta_max = 1
+            e = expansion(x, u)
+            return e._replace(ruu=e.ruu + 1e6 * np.eye(e.ruu.shape[-1]))
+
+        eta_max, callback.kl.eta_max = callback.kl.eta_max, 1.0
+        try:
+            return step(F, f, covariance, convex_in_u, previous, x0_mean, x0_covariance)
+        finally:
+            callback.kl.eta_max = eta_max
+
+    callback.kl.step = first_step_fails
+    model.learn(60, callback=callback, reset_num_timesteps=False)
+    assert len(calls) >= 3 and callback.kl.n_failures == 1
+    assert calls[1]["previous"] is calls[0]["previous"]  # the failed step kept the controller
+    # the refit after the failed step leaves epsilon as the failed step had it; later adjustments go on
+    assert calls[1]["epsilon"] == calls[0]["epsilon"]
+    assert calls[2]["epsilon"] != calls[1]["epsilon"]
+    assert callback.n_adjust_skipped == 1 and "did not change" in callback.adjust_skipped_reason
+    assert callback.epsilon_history[-len(calls) :] == [c["epsilon"] for c in calls]
+
+
+def test_epsilon_adapts_on_the_predicted_gain_since_the_last_measured_controller() -> None:
+    """
+    With few iLQG episodes (x = 0.2) refits come faster than the controllers run: the adjustment compares the current
+    controller's returns with the last measured one's and the model's predicted gains summed over the KL steps between
+    them (before, it took the last step's prediction alone against returns several steps apart).
+    """
+    model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
+    callback = LearnedILQGCallback(ilqg_fraction=0.2, refit_every=2)
+    events: list[tuple[str, float]] = []
+    model.learn(20, callback=callback)  # set up (the KL object's bounds), no refit yet
+    step, adjust = callback.kl.step, callback.kl.adjust_epsilon
+
+    def recording_step(*args):
+        result = step(*args)
+        events.append(("step", 0.0 if result.failed else result.expected_reward - result.previous_expected_reward))
+        return result
+
+    def recording_adjust(previous_actual, predicted_new, actual_new, previous_predicted=None):
+        events.append(("adjust", predicted_new - (previous_actual if previous_predicted is None else previous_predicted)))
+        return adjust(previous_actual, predicted_new, actual_new, previous_predicted=previous_predicted)
+
+    callback.kl.step, callback.kl.adjust_epsilon = recording_step, recording_adjust
+    model.learn(240, callback=callback, reset_num_timesteps=False)
+    groups, gains = [], []
+    for kind, value in events:
+        if kind == "step":
+            gains.append(value)
+        else:
+            groups.append((value, gains))
+            gains = []
+    assert len(groups) >= 2 and any(len(steps) >= 2 for _, steps in groups), events
+    for predicted, steps in groups:
+        assert predicted == pytest.approx(sum(steps), rel=1e-12, abs=1e-12)
+    assert callback.n_adjust_skipped == 0

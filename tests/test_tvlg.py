@@ -3,6 +3,8 @@ standard errors), the NIW prior makes fits from fewer episodes than dimensions u
 masked exactly, the DynamicsModel view (step, linearize, reward expansion, imagination) is consistent with the fitted
 arrays, and the store and the model save and load exactly."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ import pytest
 from sb3_naf.common.trajectories import TrajectoryStore
 from sb3_naf.control.ilqg import ILQG
 from sb3_naf.dynamics.base import ImaginationStarts
-from sb3_naf.dynamics.tvlg import TVLGModel, condition_gaussian
+from sb3_naf.dynamics.tvlg import TVLGModel, condition_gaussian, make_positive_definite
 
 DX, DU = 3, 2
 
@@ -249,10 +251,95 @@ def test_fit_validates_shapes_and_needs_a_fit() -> None:
     model.transition(np.zeros((1, DX + 1)), np.zeros((1, DU)))
     with pytest.raises(RuntimeError, match="reward"):
         model.step(np.zeros((1, DX + 1)), np.zeros((1, DU)))
-    # One episode: the ridge keeps the first-observation covariance positive definite.
+    # One episode: the floor keeps the first-observation covariance positive definite.
     single = TVLGModel(DX, DU).fit(np.random.default_rng(1).standard_normal((1, 6, DX)), act[:1])
     np.linalg.cholesky(single.x0_covariance)
     np.linalg.cholesky(single.covariance)
+
+
+def test_prior_none_warns_about_time_steps_with_too_few_episodes() -> None:
+    """
+    prior=None on N_t <= dx + du + 1 episodes: F_t is not determined by the data (N_t <= dx + du), or the fit is exact
+    and Sigma_t is only the floor (N_t = dx + du + 1). That was silent (dx 6, du 2, N 2: F errors of 5-90, by A);
+    it warns, naming the time steps and their episode counts.
+    """
+    rng = np.random.default_rng(20)
+    dx, du, horizon = 6, 2, 10
+    A = 0.5 * np.eye(dx) + 0.1 * rng.standard_normal((dx, dx))
+    B = rng.standard_normal((dx, du))
+
+    def episodes(n: int) -> tuple[np.ndarray, np.ndarray]:
+        obs, act = np.zeros((n, horizon + 1, dx)), rng.standard_normal((n, horizon, du))
+        obs[:, 0] = rng.standard_normal((n, dx))
+        for t in range(horizon):
+            obs[:, t + 1] = obs[:, t] @ A.T + act[:, t] @ B.T + 0.1 * rng.standard_normal((n, dx))
+        return obs, act
+
+    obs, act = episodes(2)
+    with pytest.warns(UserWarning, match=r"prior=None.*10 of 10 time steps.*t=0\.\.9: 2\).*Use a prior"):
+        plain = TVLGModel(dx, du, prior=None).fit(obs, act)
+    assert np.abs(plain.F - np.concatenate([A, B], axis=1)).max() > 1  # what the warning is about
+    # an exact fit through dx + du + 1 = 9 points: Sigma_t is about the floor (1e-6 of the variance of x_{t+1}, plus
+    # what the ridge leaves), far below the true noise variance 1e-2
+    obs9, act9 = episodes(9)
+    with pytest.warns(UserWarning, match=r"t=0\.\.9: 9\)"):
+        exact = TVLGModel(dx, du, prior=None).fit(obs9, act9)
+    for t in range(horizon):
+        output_scale = np.linalg.eigvalsh(np.cov(obs9[:, t + 1].T, bias=True)).max()
+        eigenvalues = np.linalg.eigvalsh(exact.covariance[t])
+        assert eigenvalues[0] == pytest.approx(1e-6 * output_scale, rel=1e-3) and eigenvalues[-1] < 1e-3, t
+    # unequal lengths: one entry per run of equal counts; steps without data (the pooled fit) are not named
+    with pytest.warns(UserWarning, match=r"9 of 10 time steps.*\(episodes per step: t=0\.\.2: 3, t=3\.\.6: 2, t=7\.\.8: 1\)"):
+        TVLGModel(dx, du, prior=None).fit(*episodes(4), lengths=np.array([9, 7, 3, 0]))
+    # a prior, or dx + du + 2 episodes: no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        TVLGModel(dx, du).fit(obs, act)
+        TVLGModel(dx, du, prior=None).fit(*episodes(10))
+
+
+def test_make_positive_definite_floor_is_relative_to_the_matrix_scale() -> None:
+    """The eigenvalue floor is floor x the largest |eigenvalue|: scaling the matrix scales the result (an absolute
+    floor of 1e-6 swamped a matrix of scale 1e-8 and left one of scale 1e8 with a condition number of 1e14)."""
+    rng = np.random.default_rng(21)
+    Q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    eig = np.array([-1e-3, 1e-9, 0.5, 2.0])  # one negative and one tiny eigenvalue: the floor is active
+    A = Q @ np.diag(eig) @ Q.T
+    base = make_positive_definite(A, 1e-6)
+    ordinary = Q @ np.diag([0.1, 0.5, 1.0, 2.0]) @ Q.T
+    for scale in (1e-8, 1e8):
+        np.testing.assert_allclose(make_positive_definite(scale * A, 1e-6), scale * base, rtol=1e-9, atol=1e-12 * scale)
+        # an ordinary matrix (eigenvalues above the floor) is only symmetrised
+        np.testing.assert_array_equal(
+            make_positive_definite(scale * ordinary, 1e-6), 0.5 * (scale * ordinary + (scale * ordinary).T)
+        )
+    # the smallest eigenvalue is lifted to 1e-6 x 2 (the largest |eigenvalue|), the others by the same shift
+    np.testing.assert_allclose(np.linalg.eigvalsh(base), eig + 1e-3 + 2e-6, rtol=1e-9, atol=1e-15)
+    # batched, with a scale given per matrix; the all-zero matrix stays positive definite (the absolute guard)
+    batch = make_positive_definite(np.stack([A, np.zeros((4, 4))]), 1e-6, scale=np.array([2.0, 0.0]))
+    np.testing.assert_allclose(batch[0], base, rtol=1e-12)
+    np.linalg.cholesky(batch[1])
+
+
+@pytest.mark.parametrize("prior", [None, "global"])
+def test_fit_is_scale_free(prior: str | None) -> None:
+    """
+    Observations and actions in other units (x 1e-8, x 1e8) give the same F, f in those units and covariances
+    scaled by the square, where the floors are active too (prior=None on N = 4 < dx + du episodes, a fixed start).
+    """
+    rng = np.random.default_rng(22)
+    obs, act = rollouts(random_system(rng, 6, noise=0.05), 4, rng)
+    obs[:, 0] = obs[0, 0]  # a fixed start: x0_covariance is the floor alone
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # prior=None on 4 episodes warns (tested above)
+        reference = TVLGModel(DX, DU, prior=prior).fit(obs, act)
+        for scale in (1e-8, 1e8):
+            scaled = TVLGModel(DX, DU, prior=prior).fit(scale * obs, scale * act)
+            np.testing.assert_allclose(scaled.F, reference.F, rtol=1e-6, atol=1e-9)
+            np.testing.assert_allclose(scaled.f, scale * reference.f, rtol=1e-6, atol=1e-9 * scale)
+            for name in ("covariance", "x0_covariance", "global_covariance"):
+                got, want = getattr(scaled, name), scale**2 * getattr(reference, name)
+                np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-9 * np.abs(want).max(), err_msg=name)
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
-from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback
+from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback, SavedCallbackState
 from sb3_naf.common.env_util import EnvFactory
 from sb3_naf.common.trajectories import TrajectoryStore
 from sb3_naf.control.controller_fit import fit_linear_gaussian_controller
@@ -99,7 +99,13 @@ class LearnedILQGCallback(MPCEpisodeCallback):
       behaviour (the algorithm's mu + noise): the trust region keeps the first iLQG controller near the data the
       models were fitted on. Later steps start from the last iLQG controller.
     - The KL bound epsilon adapts after each step from the predicted against the actual improvement of the episodes
-      the controller ran (``KLConstrainedILQG.adjust_epsilon``).
+      the controller ran (``KLConstrainedILQG.adjust_epsilon``): the measured returns of the current controller
+      against those of the last measured one, and the model's predicted improvement summed over the successful steps
+      between them (one step when, as usual, every controller runs before the next refit). A failed step leaves the
+      controller as it was and adds nothing; when no step since the last measurement succeeded, the controller did not
+      change and the adjustment is skipped (adjusting shrank epsilon tenfold after a finite failure and raised on a
+      non-finite one), counted in ``ilqg/adjust_skipped`` with the reason in :attr:`adjust_skipped_reason`.
+      :attr:`epsilon_history` holds the bound each KL step used.
     - Local models need episodes that look alike: the paper used them on tasks with a fixed or low-variance initial
       state. A ``UserWarning`` is raised once when the initial observations vary widely: some observation dimension
       varies about as much between episode starts as over whole episodes (max over dimensions of std(x_0) / std(x)
@@ -113,7 +119,15 @@ class LearnedILQGCallback(MPCEpisodeCallback):
       is not stored (its time index is unknown).
 
     Logged under ``ilqg/``: episodes, timesteps, total_timesteps, ep_rew_mean, fits, steps, failures, kl, eta,
-    epsilon, expected_reward; ``tvlg/``: reward_rmse, store_episodes.
+    epsilon, expected_reward, adjust_skipped; ``tvlg/``: reward_rmse, store_episodes.
+
+    **Resume.** :meth:`save` / :meth:`load` extend :class:`MPCEpisodeCallback`'s (see there for what cannot be
+    carried: the env's mid-episode state, a controller factory's own state) with the trajectory store, the current
+    controller, the KL state (epsilon, eta, step and failure counts, and what the next epsilon adjustment needs: the
+    predicted gain since the last measured controller, its measured return, the returns of the current one), the
+    epsilon history and the TVLG fit. Not carried: the last :class:`~sb3_naf.control.KLStepResult` (:attr:`last_step`
+    is None after a load; the adjustment needs only the saved gain) and the TVLG model's imagination generator (it
+    restarts from the model's seed).
 
     :param dynamics: the TVLG model to refit (None: ``TVLGModel.from_env`` of the training env); pass the same
         object to :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` for imagination rollouts from it
@@ -168,14 +182,25 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         self.store: TrajectoryStore | None = None
         #: the current iLQG controller (None before the first KL step)
         self.lg_controller: LinearGaussianController | None = None
+        #: the last KL step's result (diagnostics; None after a load)
         self.last_step: KLStepResult | None = None
+        #: the bound epsilon each KL step used, in order
+        self.epsilon_history: list[float] = []
+        #: epsilon adjustments skipped, and why the last one was (None: none skipped yet)
+        self.n_adjust_skipped = 0
+        self.adjust_skipped_reason: str | None = None
         self.n_fits = 0
         self.horizon = 0
         self._episodes_since_fit = 0
         self._episode: dict[str, list[Any]] | None = None
         self._ilqg_episode: dict[str, list[Any]] = {"obs": [], "actions": [], "rewards": []}
+        #: returns of the iLQG episodes run with the current controller since the last KL step
         self._current_returns: list[float] = []
+        #: the measured return of the last measured controller (the baseline of the next adjustment; None: none)
         self._previous_actual: float | None = None
+        #: the model's predicted improvement from that controller to the current one, summed over the successful KL
+        #: steps between them; None when none succeeded (the controller is still the measured one)
+        self._predicted_gain: float | None = None
         self._warned = False
 
     # ----------------------------------------------------------------------------------------------------------------
@@ -305,16 +330,7 @@ class LearnedILQGCallback(MPCEpisodeCallback):
             self._previous_actual = float(np.mean(np.nansum(rewards, axis=1)))
         else:
             previous = self.lg_controller
-            if self.last_step is not None and self._current_returns and self._previous_actual is not None:
-                actual = float(np.mean(self._current_returns))
-                self.kl.adjust_epsilon(
-                    self._previous_actual,
-                    self.last_step.expected_reward,
-                    actual,
-                    previous_predicted=self.last_step.previous_expected_reward,
-                )
-                self._previous_actual = actual
-                self._current_returns = []
+            self._adjust_epsilon()
         model = self.dynamics
         horizon = model.horizon
         steps = np.arange(horizon)
@@ -322,9 +338,13 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         def expansion(x: np.ndarray, u: np.ndarray) -> Any:
             return model.reward_expansion(model.states_from_observations(x, steps), u)
 
+        self.epsilon_history.append(float(self.kl.epsilon))
         result = self.kl.step(model.F, model.f, model.covariance, expansion, previous, model.x0_mean, model.x0_covariance)
         self.last_step = result
         if not result.failed:
+            # (a failed step kept the controller and adds no gain; its expected returns are NaN on non-finite models)
+            gain = float(result.expected_reward - result.previous_expected_reward)
+            self._predicted_gain = gain if self._predicted_gain is None else self._predicted_gain + gain
             controller = result.controller
             controller.action_low, controller.action_high, controller.clip = low, high, True
             self.lg_controller = controller
@@ -343,6 +363,34 @@ class LearnedILQGCallback(MPCEpisodeCallback):
                 + (f", failed: {result.message}" if result.failed else "")
             )
         return result
+
+    def _adjust_epsilon(self) -> None:
+        """
+        Before a KL step from the current controller, once it ran: adapt epsilon from the predicted against the
+        measured improvement since the last measured controller, or skip (logged) when there is none to judge; its
+        returns are then the baseline of the next adjustment. Without returns of the current controller, wait (the
+        gain of the coming step adds to the prediction).
+        """
+        if not self._current_returns:
+            return
+        actual = float(np.mean(self._current_returns))
+        if self._predicted_gain is None:
+            self._skip_adjustment("no KL step succeeded since the controller was last measured: it did not change")
+        elif self._previous_actual is None:
+            self._skip_adjustment("the return of the controller the last KL steps started from was not measured")
+        else:
+            # predicted improvement = predicted_new - previous_predicted = the summed gain
+            self.kl.adjust_epsilon(self._previous_actual, self._predicted_gain, actual, previous_predicted=0.0)
+        self._previous_actual = actual
+        self._predicted_gain = None
+        self._current_returns = []
+
+    def _skip_adjustment(self, reason: str) -> None:
+        self.n_adjust_skipped += 1
+        self.adjust_skipped_reason = reason
+        self.logger.record("ilqg/adjust_skipped", self.n_adjust_skipped)
+        if self.verbose >= 1:
+            print(f"iLQG: epsilon adjustment skipped ({reason}), epsilon stays {self.kl.epsilon:.3g}")
 
     def _check_start_spread(self, obs: np.ndarray, lengths: np.ndarray) -> None:
         if self._warned or self.start_spread_warning is None or len(obs) < 2:
@@ -373,64 +421,94 @@ class LearnedILQGCallback(MPCEpisodeCallback):
 
     # ----------------------------------------------------------------------------------------------------------------
     # save / load
-    def save(self, path: str) -> None:
-        """
-        The trajectory store, the current controller, the KL state and the TVLG fit: ``<path>.npz`` and
-        ``<path>_tvlg.npz`` (the algorithm is saved with its own ``save``; callbacks are not part of it in SB3).
-
-        :param path: file stem
-        """
+    def _state_dict(self) -> dict[str, Any]:
         assert self.store is not None
-        folder = os.path.dirname(path)
-        if folder:
-            os.makedirs(folder, exist_ok=True)
-        data: dict[str, Any] = {f"store_{k}": v for k, v in self.store.state_dict().items()}
+        data = super()._state_dict()
+        data.update({f"store_{k}": v for k, v in self.store.state_dict().items()})
+        kl = self.kl
         data.update(
-            epsilon=self.kl.epsilon,
-            eta=self.kl.eta,
+            epsilon=kl.epsilon,
+            eta=kl.eta,
+            kl_n_steps=kl.n_steps,
+            kl_n_failures=kl.n_failures,
+            epsilon_history=np.asarray(self.epsilon_history, dtype=np.float64),
+            n_adjust_skipped=self.n_adjust_skipped,
+            adjust_skipped_reason="" if self.adjust_skipped_reason is None else self.adjust_skipped_reason,
             n_fits=self.n_fits,
-            n_mpc_episodes=self.n_mpc_episodes,
-            n_mpc_timesteps=self.n_mpc_timesteps,
-            n_agent_episodes=self.n_agent_episodes,
-            agent_offset=self._agent_offset,
             episodes_since_fit=self._episodes_since_fit,
             current_returns=np.asarray(self._current_returns, dtype=np.float64),
             previous_actual=np.nan if self._previous_actual is None else self._previous_actual,
+            predicted_gain=np.nan if self._predicted_gain is None else self._predicted_gain,
+            warned=self._warned,
         )
         if self.lg_controller is not None:
             c = self.lg_controller
-            data.update(ctrl_x_hat=c.x_hat, ctrl_u_hat=c.u_hat, ctrl_k=c.k, ctrl_K=c.K, ctrl_cov=c.cov)
-        np.savez(path + ".npz", **data)
+            data.update(ctrl_x_hat=c.x_hat, ctrl_u_hat=c.u_hat, ctrl_k=c.k, ctrl_K=c.K, ctrl_cov=c.cov, ctrl_clip=c.clip)
+            if c.action_low is not None:
+                data["ctrl_action_low"] = c.action_low
+            if c.action_high is not None:
+                data["ctrl_action_high"] = c.action_high
+        return data
+
+    def _load_state_dict(self, data: SavedCallbackState) -> None:
+        super()._load_state_dict(data)
+        self.store = TrajectoryStore.from_state_dict({k[6:]: v for k, v in data.items() if k.startswith("store_")})
+        self.kl.epsilon, self.kl.eta = float(data["epsilon"]), float(data["eta"])
+        self.kl.n_steps = int(data.get("kl_n_steps", 0))
+        self.kl.n_failures = int(data.get("kl_n_failures", 0))
+        self.epsilon_history = [float(e) for e in data.get("epsilon_history", [])]
+        self.n_adjust_skipped = int(data.get("n_adjust_skipped", 0))
+        self.adjust_skipped_reason = str(data.get("adjust_skipped_reason", "")) or None
+        self.n_fits = int(data["n_fits"])
+        self._episodes_since_fit = int(data["episodes_since_fit"])
+        self._current_returns = [float(x) for x in data["current_returns"]]
+        previous = float(data["previous_actual"])
+        self._previous_actual = None if np.isnan(previous) else previous
+        # a file of the first format lacks the prediction: the next adjustment is then skipped (as it was)
+        gain = float(data.get("predicted_gain", np.nan))
+        self._predicted_gain = None if np.isnan(gain) else gain
+        self._warned = bool(data.get("warned", False))
+        self.last_step = None
+        if "ctrl_k" in data:
+            self.lg_controller = LinearGaussianController(
+                data["ctrl_x_hat"],
+                data["ctrl_u_hat"],
+                data["ctrl_k"],
+                data["ctrl_K"],
+                data["ctrl_cov"],
+                data.optional("ctrl_action_low"),
+                data.optional("ctrl_action_high"),
+                clip=bool(data.get("ctrl_clip", False)),
+            )
+        else:
+            self.lg_controller = None
+
+    def save(self, path: str) -> None:
+        """
+        Save what the callback accumulated (:class:`MPCEpisodeCallback`'s counters, the trajectory store, the current
+        controller, the KL state, the epsilon history) to ``<path>.npz`` and the TVLG fit to ``<path>_tvlg.npz`` (the
+        algorithm is saved with its own ``save`` and ``save_replay_buffer``; callbacks are not part of it in SB3).
+
+        :param path: file stem
+        """
+        super().save(path)
         if self.dynamics is not None and self.dynamics.is_fitted:
             self.dynamics.save(path + "_tvlg.npz")
 
     def load(self, path: str) -> "LearnedILQGCallback":
         """
-        Restore what :meth:`save` wrote into this callback (before ``learn``); the TVLG model too if one was saved.
+        Restore what :meth:`save` wrote into this callback (before ``learn``); the TVLG model too if one was saved,
+        into the callback's own model object when it has one (an ImaginationRolloutCallback given the same object
+        keeps seeing it).
 
         :param path: the stem given to :meth:`save`
         :return: self
         """
-        with np.load(path + ".npz") as file:
-            data = {key: file[key] for key in file.files}
-        self.store = TrajectoryStore.from_state_dict({k[6:]: v for k, v in data.items() if k.startswith("store_")})
-        self.kl.epsilon, self.kl.eta = float(data["epsilon"]), float(data["eta"])
-        self.n_fits = int(data["n_fits"])
-        self.n_mpc_episodes, self.n_mpc_timesteps = int(data["n_mpc_episodes"]), int(data["n_mpc_timesteps"])
-        self.n_agent_episodes, self._agent_offset = int(data["n_agent_episodes"]), int(data["agent_offset"])
-        self._episodes_since_fit = int(data["episodes_since_fit"])
-        self._current_returns = [float(x) for x in data["current_returns"]]
-        previous = float(data["previous_actual"])
-        self._previous_actual = None if np.isnan(previous) else previous
-        if "ctrl_k" in data:
-            self.lg_controller = LinearGaussianController(
-                data["ctrl_x_hat"], data["ctrl_u_hat"], data["ctrl_k"], data["ctrl_K"], data["ctrl_cov"]
-            )
+        super().load(path)
         if os.path.exists(path + "_tvlg.npz"):
             if self.dynamics is None:
                 self.dynamics = TVLGModel.load(path + "_tvlg.npz")
             else:
-                # into the model object itself: an ImaginationRolloutCallback given the same object keeps seeing it
                 own = {"reward_fn", "termination_fn", "custom_termination", "rng", "user_seeded"}
                 kwargs: dict[str, Any] = {"reward_fn": self.dynamics.reward_fn}
                 if self.dynamics.custom_termination:

@@ -5,6 +5,8 @@ beside the algorithm's own episodes; for x = 1 (MPC-1) every episode is an MPC e
 on the training env with the controller as its behaviour policy.
 """
 
+import os
+import warnings
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -24,6 +26,10 @@ ControllerFactory = Callable[[gym.Env], Any]
 
 # Keys of the streams derived from the callback's seed (sb3_naf.common.utils.derive_seed).
 _SEED_PRIVATE_ENV, _SEED_CONTROLLER_NOISE = 1, 2
+
+#: Version of the file written by :meth:`MPCEpisodeCallback.save` (files without one: LearnedILQGCallback's first
+#: format, which kept only its store, controller, KL bound and counters).
+CALLBACK_SAVE_FORMAT = 1
 
 
 def default_mpc_factory(
@@ -95,6 +101,39 @@ class _ControllerPool:
         return np.stack(actions), None
 
 
+class SavedCallbackState:
+    """The arrays of a saved callback file, with the keys asked for but absent (an older format) recorded."""
+
+    def __init__(self, path: str, arrays: dict[str, np.ndarray]) -> None:
+        self.path = path
+        self.arrays = arrays
+        #: keys :meth:`get` was asked for with a default and did not find (other than the format keys)
+        self.missing: set[str] = set()
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.arrays
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self.arrays:
+            raise ValueError(f"{self.path} lacks {key!r}: is it a file written by a callback's save()?")
+        return self.arrays[key]
+
+    def get(self, key: str, default: Any) -> Any:
+        if key in self.arrays:
+            value = self.arrays[key]
+            return value.item() if value.ndim == 0 else value
+        if key not in ("format", "callback", "mpc_only"):
+            self.missing.add(key)
+        return default
+
+    def optional(self, key: str) -> np.ndarray | None:
+        """:return: the array, or None where the saved state had none (not a missing key)"""
+        return self.arrays.get(key)
+
+    def items(self) -> Any:
+        return self.arrays.items()
+
+
 class MPCEpisodeCallback(BaseCallback):
     """
     Makes a fraction ``mpc_fraction`` of all episodes MPC episodes (the paper's MPC-x) and adds their transitions to
@@ -124,6 +163,17 @@ class MPCEpisodeCallback(BaseCallback):
 
     Logged: ``mpc/episodes``, ``mpc/timesteps`` (MPC steps), ``mpc/ep_rew_mean`` (last 100 MPC episodes) and
     ``mpc/total_timesteps`` (all real env samples, the algorithm's and MPC's: what benchmarks charge to the budget).
+
+    **Resume.** :meth:`save` / :meth:`load` carry what the callback accumulates (episode and step counters, the MPC
+    returns, the fraction of a gradient step carried over, the run count that keys the private env's and the
+    controllers' seeds), so that ``learn(N)``, saving the algorithm (``save``, ``save_replay_buffer``) and the callback,
+    loading all of it into new objects and ``learn(M, reset_num_timesteps=False)`` collects what one
+    ``learn(N)`` + ``learn(M, reset_num_timesteps=False)`` on the same objects collects (tests/test_resume_mpc.py),
+    provided N ends at an episode boundary. Not carried: the env's mid-episode state (as in SB3, the loaded algorithm
+    resets its env, so an episode in progress is cut short; with MPC-1 its return is not counted), and state kept by
+    a ``controller_factory`` of its own (``default_mpc_factory(seed=s)`` counts the controllers it made: leave its
+    seed None to have the callback seed them from the saved run count). Controllers are made afresh at each
+    ``learn()`` in both cases, and reset at every episode.
 
     :param mpc_fraction: x in [0, 1]: the fraction of all episodes that are MPC episodes (MPC-0.5: one MPC episode per
         episode of the algorithm; MPC-1: only MPC episodes)
@@ -331,9 +381,18 @@ class MPCEpisodeCallback(BaseCallback):
             self._gradient_step_debt += units * model.gradient_steps / train_freq.frequency
         gradient_steps = int(self._gradient_step_debt)
         self._gradient_step_debt -= gradient_steps
-        if gradient_steps > 0:
+        if gradient_steps <= 0:
+            return
+        buffer = model.replay_buffer
+        if isinstance(buffer, ImaginationReplayBuffer):
+            # Algorithm 2 updates I real and I * l imagined times per step of every episode, MPC or not: the schedule
+            # sets this call's updates and target rate as for SB3's own train() calls
+            schedule, has_imagined = buffer.schedule, buffer.imagined_size() > 0
+            with schedule.lent(model, has_imagined):
+                model.train(gradient_steps=schedule.updates(gradient_steps, has_imagined), batch_size=model.batch_size)
+        else:
             model.train(gradient_steps=gradient_steps, batch_size=model.batch_size)
-            self.n_mpc_gradient_steps += gradient_steps
+        self.n_mpc_gradient_steps += gradient_steps
 
     def run_episode(self) -> float:
         """Run one MPC episode on the private env and write it into the replay buffer. :return: its return"""
@@ -386,3 +445,87 @@ class MPCEpisodeCallback(BaseCallback):
             self.model.behavior_policy = None  # type: ignore[attr-defined]
         if self.env is not None:
             self.env.close()
+
+    # ----------------------------------------------------------------------------------------------------------------
+    # save / load
+    def _state_dict(self) -> dict[str, Any]:
+        """:return: the accumulated state as named numpy-storable values (subclasses add theirs)"""
+        return {
+            "format": CALLBACK_SAVE_FORMAT,
+            "callback": type(self).__name__,
+            "mpc_only": self.mpc_only,
+            "n_agent_episodes": self.n_agent_episodes,
+            "n_mpc_episodes": self.n_mpc_episodes,
+            "n_mpc_timesteps": self.n_mpc_timesteps,
+            "n_mpc_gradient_steps": self.n_mpc_gradient_steps,
+            "mpc_returns": np.asarray(self.mpc_returns, dtype=np.float64),
+            "gradient_step_debt": self._gradient_step_debt,
+            # the run count keys the private env's first reset and the controllers' noise streams of the next run
+            "n_runs": self._n_runs,
+            "agent_offset": self._agent_offset,
+            # MPC episodes owed at a boundary when a run stopped early (a callback returned False)
+            "boundary_pending": self._boundary_pending,
+        }
+
+    def _load_state_dict(self, data: SavedCallbackState) -> None:
+        """Restore :meth:`_state_dict`'s values (subclasses restore theirs after calling this)."""
+        saved_only = bool(data.get("mpc_only", self.mpc_only))
+        if saved_only != self.mpc_only:
+            raise ValueError(
+                f"{data.path} was saved by a callback with mpc_fraction {'=' if saved_only else '<'} 1, this one has "
+                f"mpc_fraction={self.mpc_fraction}: MPC-1 counts its steps in num_timesteps and x < 1 does not, so the "
+                "counters cannot be carried over; build the callback with the fraction it was saved with"
+            )
+        self.n_agent_episodes = int(data["n_agent_episodes"])
+        self.n_mpc_episodes, self.n_mpc_timesteps = int(data["n_mpc_episodes"]), int(data["n_mpc_timesteps"])
+        self.n_mpc_gradient_steps = int(data.get("n_mpc_gradient_steps", 0))
+        self.mpc_returns = deque((float(r) for r in data.get("mpc_returns", [])), maxlen=self.mpc_returns.maxlen)
+        self._gradient_step_debt = float(data.get("gradient_step_debt", 0.0))
+        self._n_runs = int(data.get("n_runs", 0))
+        self._agent_offset = int(data["agent_offset"])
+        self._boundary_pending = bool(data.get("boundary_pending", False))
+
+    def save(self, path: str) -> None:
+        """
+        Save what the callback accumulated to ``<path>.npz`` (the algorithm is saved with its own ``save`` and
+        ``save_replay_buffer``: callbacks are not part of it in SB3). Save after ``learn()`` returns; see the class
+        docstring for what resuming restores and what it cannot.
+
+        :param path: file stem
+        """
+        folder = os.path.dirname(path)
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+        np.savez(path + ".npz", **{key: np.asarray(value) for key, value in self._state_dict().items()})
+
+    def load(self, path: str) -> "MPCEpisodeCallback":
+        """
+        Restore what :meth:`save` wrote into this callback, before ``learn(..., reset_num_timesteps=False)`` of the
+        loaded algorithm. Build the callback with the arguments it was saved with (its ``mpc_fraction``, controller
+        factory, seed): those are not in the file.
+
+        :param path: the stem given to :meth:`save`
+        :return: self
+        """
+        with np.load(path + ".npz", allow_pickle=False) as file:
+            data = SavedCallbackState(path + ".npz", {key: file[key] for key in file.files})
+        saved_format = int(data.get("format", 0))
+        if saved_format > CALLBACK_SAVE_FORMAT:
+            raise ValueError(
+                f"{data.path} has format {saved_format}, newer than this sb3_naf reads ({CALLBACK_SAVE_FORMAT}): "
+                "update sb3_naf"
+            )
+        saved_class = str(data.get("callback", "LearnedILQGCallback"))  # format 0: only LearnedILQGCallback saved
+        if saved_class != type(self).__name__:
+            raise ValueError(
+                f"{data.path} was saved by {saved_class}, not {type(self).__name__}: load it into a {saved_class}"
+            )
+        self._load_state_dict(data)
+        if data.missing:
+            warnings.warn(
+                f"{data.path} was written by an earlier sb3_naf and lacks {sorted(data.missing)}: they start from their "
+                "defaults, so the resumed run is not exactly the uninterrupted one",
+                UserWarning,
+                stacklevel=2,
+            )
+        return self

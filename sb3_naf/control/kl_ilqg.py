@@ -256,7 +256,11 @@ def initial_controller(
 class KLStepResult(NamedTuple):
     """
     Outcome of :meth:`KLConstrainedILQG.step`. Every field describes the returned ``controller`` (on failure the
-    previous one, with ``kl`` 0 and ``expected_reward`` = ``previous_expected_reward``).
+    previous one, with ``kl`` 0 and ``expected_reward`` = ``previous_expected_reward``: the model's estimate of the
+    unchanged controller, NaN when the dynamics, the initial state distribution or the reward expansion were not
+    finite). A failed step changed nothing, so it gives :meth:`KLConstrainedILQG.adjust_epsilon` nothing to judge:
+    skip the adjustment after it (as :class:`~sb3_naf.callbacks.LearnedILQGCallback` does); its predicted improvement
+    is 0, which would shrink epsilon tenfold.
     """
 
     #: the new controller u ~ N(u_hat + k + K (x - x_hat), cov), around its own predicted mean trajectory
@@ -667,6 +671,9 @@ class KLConstrainedILQG:
         a negative actual improvement with positive prediction shrinks it below 1/2; a prediction <= 0 gives a
         multiplier <= 0, clipped to 0.1 (shrink).
 
+        Call it only after a successful step (``not result.failed``): a failed step returned the previous controller,
+        so there is no improvement to measure (and its expected returns may be NaN).
+
         :param previous_actual: actual return of the previous controller
         :param predicted_new: the model's expected return of the new controller
         :param actual_new: actual return of the new controller
@@ -676,7 +683,10 @@ class KLConstrainedILQG:
         baseline = previous_actual if previous_predicted is None else previous_predicted
         values = (previous_actual, predicted_new, actual_new, baseline)
         if not all(np.isfinite(v) for v in values):
-            raise ValueError(f"adjust_epsilon needs finite returns, got {values}")
+            raise ValueError(
+                f"adjust_epsilon needs finite returns, got {values}: after a failed step (KLStepResult.failed, whose "
+                "expected rewards are NaN for non-finite models) skip the adjustment, the controller did not change"
+            )
         predicted = float(predicted_new - baseline)
         actual = float(actual_new - previous_actual)
         multiplier = float(np.clip(predicted / (2.0 * max(1e-4, predicted - actual)), 0.1, 10.0))

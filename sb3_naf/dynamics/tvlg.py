@@ -29,9 +29,9 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_naf.common.env_util import registered_spec
 from sb3_naf.common.trajectories import TrajectoryStore
 from sb3_naf.dynamics.base import (
-    DynamicsModel,
     ImaginationStarts,
     ImaginedRollouts,
+    LearnedDynamicsModel,
     RewardExpansion,
     RolloutPolicy,
     StepResult,
@@ -71,17 +71,29 @@ def no_terminations(observations: np.ndarray, actions: np.ndarray, next_observat
 # Gaussian algebra
 
 
-def make_positive_definite(covariance: np.ndarray, floor: float) -> np.ndarray:
+#: Absolute guard of :func:`make_positive_definite`'s floor: only an all-zero matrix (and scale) ever meets it.
+_FLOOR_GUARD = 1e-300
+
+
+def make_positive_definite(covariance: np.ndarray, floor: float, scale: np.ndarray | float | None = None) -> np.ndarray:
     """
-    Symmetrise and, where the smallest eigenvalue is below ``floor``, add the difference to the diagonal.
+    Symmetrise and, where the smallest eigenvalue is below ``floor * s`` (s: the matrix's scale), add the difference
+    to the diagonal. The floor is relative, so the result scales with the matrix: ``make_positive_definite(c * A,
+    floor) == c * make_positive_definite(A, floor)`` for c > 0. (An absolute floor of 1e-6 swamped a covariance of
+    scale 1e-8 and left one of scale 1e8 with a condition number of 1e14.) A matrix whose eigenvalues are all
+    at least ``floor * s`` comes back symmetrised and otherwise unchanged.
 
     :param covariance: (..., d, d)
-    :param floor: the smallest eigenvalue kept, > 0
-    :return: (..., d, d) symmetric with eigenvalues >= floor (up to rounding)
+    :param floor: the smallest eigenvalue kept, relative to the scale, > 0
+    :param scale: s, scalar or (...,): the scale the floor is relative to, e.g. the variance of the quantity whose
+        residual covariance this is (:func:`condition_gaussian`); default the largest absolute eigenvalue of the
+        matrix. A tiny absolute guard (1e-300) keeps an all-zero matrix of scale 0 positive definite.
+    :return: (..., d, d) symmetric with eigenvalues >= floor * s + 1e-300 (up to rounding)
     """
     sym = 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
-    smallest = np.linalg.eigvalsh(sym)[..., 0]
-    shift = np.maximum(floor - smallest, 0.0)
+    eigenvalues = np.linalg.eigvalsh(sym)
+    reference = np.max(np.abs(eigenvalues), axis=-1) if scale is None else np.asarray(scale, np.float64)
+    shift = np.maximum(floor * reference + _FLOOR_GUARD - eigenvalues[..., 0], 0.0)
     return sym + shift[..., None, None] * np.eye(sym.shape[-1])
 
 
@@ -104,7 +116,9 @@ def condition_gaussian(
     :param covariance: (..., d, d)
     :param n_inputs: p, the size of z
     :param ridge: relative ridge on the diagonal of Sigma_zz (see above)
-    :param floor: smallest eigenvalue of the conditional covariance (see :func:`make_positive_definite`)
+    :param floor: smallest eigenvalue of the conditional covariance relative to the largest eigenvalue of the
+        marginal covariance of x' (see :func:`make_positive_definite`): scale-free, and meaningful where the residual
+        is (numerically) zero, e.g. an exact fit through p + 1 points
     :return: F (..., d - p, p), f (..., d - p), Sigma (..., d - p, d - p)
     """
     p = n_inputs
@@ -121,8 +135,12 @@ def condition_gaussian(
             f"The [x; u] covariance is singular with ridge={ridge}: pass a larger ridge or use a prior"
         ) from error
     f = mean[..., p:] - np.einsum("...ij,...j->...i", F, mean[..., :p])
-    sigma = covariance[..., p:, p:] - F @ cov_zz @ np.swapaxes(F, -1, -2)
-    return F, f, make_positive_definite(sigma, floor)
+    marginal = covariance[..., p:, p:]
+    sigma = marginal - F @ cov_zz @ np.swapaxes(F, -1, -2)
+    # The floor relative to Sigma_{x'x'}, not to the residual itself: a residual that is zero up to rounding (an exact
+    # fit) has a scale of rounding noise, which would make the model almost certain of its prediction.
+    output_scale = np.max(np.abs(np.linalg.eigvalsh(0.5 * (marginal + np.swapaxes(marginal, -1, -2)))), axis=-1)
+    return F, f, make_positive_definite(sigma, floor, output_scale)
 
 
 def _moments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -297,7 +315,7 @@ def fit_quadratic_reward(inputs: np.ndarray, rewards: np.ndarray, ridge: float) 
 # The model
 
 
-class TVLGModel(DynamicsModel):
+class TVLGModel(LearnedDynamicsModel):
     """
     Time-varying linear-Gaussian dynamics x_{t+1} ~ N(F_t [x_t; u_t] + f_t, Sigma_t) on flat observations, fitted by
     :meth:`fit` (or :meth:`fit_store`) on N time-aligned episodes with a Normal-inverse-Wishart prior (Sec. 5.3 of
@@ -316,7 +334,8 @@ class TVLGModel(DynamicsModel):
       t, mu0 and Sigma0 are those of the mixture weighted by the mean responsibilities of the points at t (Sigma0 with
       the spread of the component means), Phi = n0 Sigma0, m = n0 = ``prior_strength``.
     - ``prior=None``: the empirical fit plus the ridge only; rank-deficient (F_t shrunk towards 0 along the directions
-      the data do not span) whenever fewer than dx + du + 1 episodes are valid at t.
+      the data do not span) whenever fewer than dx + du + 1 episodes are valid at t, and an exact fit (Sigma_t only
+      the floor) with dx + du + 1; :meth:`fit` warns (``UserWarning``) naming such time steps.
 
     A time step at which no episode is valid (all shorter) gets the pooled global linear fit (the conditional of the
     pooled Gaussian, :attr:`global_F`, :attr:`global_f`, :attr:`global_covariance`). Each fit replaces the previous
@@ -344,8 +363,9 @@ class TVLGModel(DynamicsModel):
         needs no clustering and carries time-invariant structure]
     :param prior_strength: n0 = m, the prior's pseudo-samples [Levine & Abbeel 2014; cbfinn/gps: about 1]
     :param ridge: relative ridge on the [x; u] covariance before conditioning (times each input's variance, see
-        :func:`condition_gaussian`), and the smallest eigenvalue of
-        every fitted covariance [cbfinn/gps: 1e-6]
+        :func:`condition_gaussian`), and the smallest eigenvalue of every fitted covariance relative to its scale
+        (Sigma_t: the variance of x_{t+1}; the start covariance: that of all observations; see
+        :func:`make_positive_definite`) [cbfinn/gps: 1e-6, absolute]
     :param reward_fn: (obs, actions, next_obs) -> (B,) rewards in numpy (vectorised); not saved: pass it to :meth:`load`
     :param reward_ridge: ridge of the quadratic reward fit, relative to the standardised features' scale
     :param termination_fn: (obs, actions, next_obs) -> (B,) bool; default: the rule of ``env_id`` when given, else no
@@ -457,7 +477,7 @@ class TVLGModel(DynamicsModel):
         self.covariance = np.zeros((0, dx, dx))
         #: (T,) episodes valid at each t
         self.counts = np.zeros(0, dtype=np.int64)
-        #: (dx,) and (dx, dx): the Gaussian of the first observations (biased covariance + ridge)
+        #: (dx,) and (dx, dx): the Gaussian of the first observations (biased covariance, eigenvalues floored)
         self.x0_mean = np.zeros(dx)
         self.x0_covariance = np.eye(dx)
         #: the pooled linear fit over all valid transitions, used at time steps without data
@@ -610,6 +630,8 @@ class TVLGModel(DynamicsModel):
         y = np.concatenate([obs[:, :-1], act, obs[:, 1:]], axis=2)
         y = np.where(valid[..., None], y, 0.0)
         counts = valid.sum(axis=0)
+        if self.prior is None:
+            self._warn_rank_deficient(counts)
         episodes, times = np.nonzero(valid)
         points = y[episodes, times]  # (M, dy) the pooled valid transitions
 
@@ -650,10 +672,13 @@ class TVLGModel(DynamicsModel):
         self.counts = counts.astype(np.int64)
         self.global_F, self.global_f = np.ascontiguousarray(global_F), np.ascontiguousarray(global_f)
         self.global_covariance = np.ascontiguousarray(global_cov)
-        # x_0 ~ N(mean, covariance + ridge): with one episode the ridge alone keeps it positive definite.
+        # x_0 ~ N(mean, covariance), its eigenvalues floored relative to the spread of all observations: a fixed start
+        # (or one episode) gets floor x that scale. (An absolute ridge of 1e-6 I was not scale-free: it swamped the
+        # start spread of observations of scale 1e-4.)
         x0_mean, x0_cov = _moments(obs[:, 0])
+        obs_scale = np.max(np.abs(np.linalg.eigvalsh(sigma_global[:dx, :dx])))
         self.x0_mean = x0_mean
-        self.x0_covariance = make_positive_definite(x0_cov + self.ridge * np.eye(dx), floor)
+        self.x0_covariance = make_positive_definite(x0_cov, floor, obs_scale)
         if self.reward_fn is None and rew is not None:
             c, g, h, rmse = fit_quadratic_reward(points[:, :p], rew[episodes, times], self.reward_ridge)
             self.reward_quadratic = True
@@ -662,6 +687,40 @@ class TVLGModel(DynamicsModel):
         self.is_fitted = True
         self.n_fits += 1
         return self
+
+    def _warn_rank_deficient(self, counts: np.ndarray) -> None:
+        """
+        ``prior=None``: warn about the time steps with too few episodes for a meaningful fit. With N_t <= dx + du
+        episodes the [x; u] covariance is singular (F_t is the ridge's, shrunk to 0 off the data's span); with
+        N_t = dx + du + 1 the fit interpolates the points exactly and Sigma_t has no residual left (it is the floor).
+        (Silent before: with dx = 6, du = 2, N = 2, F errors of about 90 and covariances at the floor.)
+        Time steps without any episode use the pooled fit and are not reported.
+
+        :param counts: (T,) episodes valid at each t
+        """
+        needed = self.observation_dim + self.action_dim + 2
+        few = np.flatnonzero((counts > 0) & (counts < needed))
+        if len(few) == 0:
+            return
+        # runs of consecutive time steps with the same count: "t=0..19: 2 episodes"
+        runs: list[str] = []
+        start = few[0]
+        for i, t in enumerate(few):
+            last = i + 1 == len(few) or few[i + 1] != t + 1 or counts[few[i + 1]] != counts[t]
+            if last:
+                span = f"t={start}" if start == t else f"t={start}..{t}"
+                runs.append(f"{span}: {counts[t]}")
+                if i + 1 < len(few):
+                    start = few[i + 1]
+        shown = ", ".join(runs[:8]) + (f", ... ({len(runs) - 8} more)" if len(runs) > 8 else "")
+        warnings.warn(
+            f"TVLGModel(prior=None) fitted {len(few)} of {len(counts)} time steps on at most dx + du + 1 = {needed - 1} "
+            f"episodes (episodes per step: {shown}): there F_t is not determined by the data (N_t <= dx + du) or "
+            "Sigma_t is only the floor (N_t = dx + du + 1). Use a prior (prior='global' or 'gmm') or fit on at least "
+            f"{needed} episodes",
+            UserWarning,
+            stacklevel=3,
+        )
 
     def _mixture_prior(self, points: np.ndarray, times: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
