@@ -31,7 +31,7 @@ from torch.nn import functional as F
 
 from sb3_naf.common.env_util import registered_spec
 from sb3_naf.dynamics.base import BufferFittedModel, RewardExpansion, StepResult, as_batch
-from sb3_naf.dynamics.rewards import TerminationFn, never_terminates
+from sb3_naf.dynamics.rewards import ObservationRewardFn, TerminationFn, never_terminates, observation_reward_fn
 
 #: Version of the dict written by :meth:`EnsembleModel.save`.
 SAVE_FORMAT = 1
@@ -288,6 +288,11 @@ class EnsembleModel(BufferFittedModel):
         terminations. A custom function is not saved: pass it again to :meth:`load`.
     :param env_id: the env's registered id, for the built-in termination rule (:meth:`from_env` sets it)
     :param env_kwargs: the kwargs the env was made with (``env.spec.kwargs``), read by the built-in termination rule
+    :param reward_fn: the task's reward r(obs (B, n), action (B, m), next_obs (B, n)) -> (B,), used for the predicted
+        rewards instead of the learned reward (which is still fitted: ``fit`` reports its error); ``"known"``: the
+        env's own where its observations determine it (``sb3_naf.dynamics.rewards.observation_reward_fn`` of
+        ``env_id``); None: the learned reward [MBPO: learned]. A custom function is not saved: pass it to
+        :meth:`load` again
     :param deterministic: :meth:`step` returns the elite-mean prediction instead of a sample (for planners such as
         iLQG, whose line search compares rollouts)
     :param seed: seed of the weight initialisation, of the data splits and bootstraps of :meth:`fit` and of the samples
@@ -311,6 +316,7 @@ class EnsembleModel(BufferFittedModel):
         termination_fn: TerminationFn | None = None,
         env_id: str | None = None,
         env_kwargs: dict[str, Any] | None = None,
+        reward_fn: ObservationRewardFn | str | None = None,
         deterministic: bool = False,
         seed: int | None = None,
         device: th.device | str = "auto",
@@ -356,6 +362,21 @@ class EnsembleModel(BufferFittedModel):
                     "whose episodes end only by time limit)"
                 )
         self.termination_fn: TerminationFn = termination_fn
+        #: "known" (rebuilt from env_id by load), "custom" (pass it to load again) or None (the learned reward)
+        self.reward_source: str | None = None
+        self.reward_fn: ObservationRewardFn | None = None
+        if isinstance(reward_fn, str):
+            if reward_fn != "known":
+                raise ValueError(f"reward_fn must be a function, 'known' or None, got {reward_fn!r}")
+            known = observation_reward_fn(env_id, self.env_kwargs or None) if env_id is not None else None
+            if known is None:
+                raise ValueError(
+                    f"No reward known as a function of observations for env_id={env_id!r} (sb3_naf.dynamics.rewards."
+                    "observation_reward_fn): pass reward_fn(obs, action, next_obs) -> (B,), or None for the learned one"
+                )
+            self.reward_fn, self.reward_source = known, "known"
+        elif reward_fn is not None:
+            self.reward_fn, self.reward_source = reward_fn, "custom"
         #: whether the seed came from the user (the constructor); an unseeded model may be seeded by the algorithm
         self.user_seeded = seed is not None
         init_seed, _ = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint32)
@@ -737,6 +758,10 @@ class EnsembleModel(BufferFittedModel):
         else:
             out, out_var = self._sample(mean, var)
         next_obs, rewards = states + out[:, : self.state_dim], out[:, self.state_dim]
+        if self.reward_fn is not None:  # the task's reward of the predicted transition (the env clips the action)
+            rewards = np.asarray(
+                self.reward_fn(states, np.clip(actions, self.action_low, self.action_high), next_obs), dtype=np.float64
+            )
         if return_variance:
             return next_obs, rewards, out_var[:, : self.state_dim], out_var[:, self.state_dim]
         return next_obs, rewards
@@ -850,6 +875,7 @@ class EnsembleModel(BufferFittedModel):
             "logvar_penalty": self.logvar_penalty,
             "env_id": self.env_id,
             "env_kwargs": dict(self.env_kwargs),
+            "reward_fn": "known" if self.reward_source == "known" else None,
             "deterministic": self.deterministic,
             "seed": self._seed,
         }
@@ -872,6 +898,7 @@ class EnsembleModel(BufferFittedModel):
                 "spaces": spaces_data,
                 "constructor": self._constructor_args(),
                 "custom_termination": self.custom_termination,
+                "custom_reward": self.reward_source == "custom",
                 "user_seeded": self.user_seeded,
                 "network": self.network.state_dict(),
                 "optimizer": self.optimizer.state_dict(),
@@ -889,7 +916,11 @@ class EnsembleModel(BufferFittedModel):
 
     @classmethod
     def load(
-        cls, path: str | Path, termination_fn: TerminationFn | None = None, device: th.device | str = "auto"
+        cls,
+        path: str | Path,
+        termination_fn: TerminationFn | None = None,
+        device: th.device | str = "auto",
+        reward_fn: ObservationRewardFn | None = None,
     ) -> "EnsembleModel":
         """
         Rebuild a saved model; it predicts exactly as the saved one. Its random numbers restart from the saved seed
@@ -898,6 +929,7 @@ class EnsembleModel(BufferFittedModel):
         :param path: file written by :meth:`save`
         :param termination_fn: required when the saved model had a custom one (it is not saved); else optional
         :param device: torch device
+        :param reward_fn: required when the saved model had a custom one (a ``"known"`` one is rebuilt)
         """
         # On the CPU first: the spaces and elites become numpy arrays; load_state_dict copies onto the model's device.
         data = th.load(path, map_location="cpu", weights_only=True)
@@ -905,12 +937,16 @@ class EnsembleModel(BufferFittedModel):
             raise ValueError(f"{path} is not an EnsembleModel file of format {SAVE_FORMAT}")
         if data["custom_termination"] and termination_fn is None:
             raise ValueError(f"The model saved in {path} had a custom termination_fn, which is not saved: pass it to load()")
+        if data.get("custom_reward", False) and reward_fn is None:
+            raise ValueError(f"The model saved in {path} had a custom reward_fn, which is not saved: pass it to load()")
         box = {
             name: spaces.Box(low=item["low"].numpy(), high=item["high"].numpy(), dtype=np.dtype(item["dtype"]))
             for name, item in data["spaces"].items()
         }
         kwargs: dict[str, Any] = dict(data["constructor"])
         kwargs["activation_fn"] = _import_class(kwargs["activation_fn"])
+        if reward_fn is not None:
+            kwargs["reward_fn"] = reward_fn
         model = cls(box["observation_space"], box["action_space"], **kwargs, termination_fn=termination_fn, device=device)
         model.custom_termination = bool(data["custom_termination"])
         model.user_seeded = bool(data["user_seeded"])

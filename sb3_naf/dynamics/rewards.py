@@ -134,10 +134,11 @@ def observation_reward_fn(env_id: str, env_kwargs: dict | None = None) -> Observ
     """
     The reward of a registered env as a function of its (unwrapped) observations and actions, for the envs whose
     observation determines it exactly (learned observation models, :class:`~sb3_naf.dynamics.TVLGModel`, then
-    need no reward fit): ``sb3_naf/CartpoleSwingup-v0`` (the next observation holds the cart position and the pole's
+    need no reward fit): Gymnasium's ``Reacher-v5`` (its next observation holds fingertip - target),
+    ``sb3_naf/CartpoleSwingup-v0`` (the next observation holds the cart position and the pole's
     cos) and ``sb3_naf/Reacher3-v0`` / ``sb3_naf/Reacher3FixedTarget-v0`` (it holds fingertip - target). The cost
     weights are read from an env made with ``env_kwargs``. Others (Peg's alignment and success terms, Gymnasium's
-    envs) return None.
+    other envs) return None.
 
     :param env_id: the registered id
     :param env_kwargs: its ``spec.kwargs``
@@ -153,6 +154,17 @@ def observation_reward_fn(env_id: str, env_kwargs: dict | None = None) -> Observ
     except gym.error.Error:
         return None
     entry = spec.entry_point if isinstance(spec.entry_point, str) else ""
+    if entry == "gymnasium.envs.mujoco.reacher_v5:ReacherEnv":
+        reacher = gym.make(env_id, **(env_kwargs or {})).unwrapped
+        reacher.close()
+        dist_w, ctrl_w = float(reacher._reward_dist_weight), float(reacher._reward_control_weight)  # type: ignore[attr-defined]
+
+        def reacher_v5(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+            # Reacher-v5's step reads the reward's fingertip - target from the same body positions as the next
+            # observation's entries 8:10 (x, y; z is 0): exact, checked against the env's step in tests/test_rewards
+            return -dist_w * np.linalg.norm(next_observations[:, 8:10], axis=1) - ctrl_w * np.sum(np.square(actions), axis=1)
+
+        return reacher_v5
     if not entry.startswith("sb3_naf.envs."):
         return None
     env = gym.make(env_id, **(env_kwargs or {})).unwrapped
