@@ -140,3 +140,54 @@ def test_a_callback_saved_and_loaded_keeps_its_state(tmp_path: Path) -> None:
             np.testing.assert_array_equal(a.observation, b.observation)
             np.testing.assert_array_equal(a.record, b.record)
     assert restored.rng.integers(1 << 30) == callback.rng.integers(1 << 30)
+
+
+def test_resumed_tvlg_imagination_goes_on_as_the_uninterrupted_run(tmp_path: Path) -> None:
+    """ImR (TVLG): LearnedILQGCallback refits the TVLG model, ImaginationRolloutCallback imagines from it; both saved
+    and loaded (the TVLG fit by the former, the model's sampling stream by the latter)."""
+    import gymnasium as gym
+
+    from sb3_naf.callbacks import LearnedILQGCallback
+    from sb3_naf.dynamics import TVLGModel
+
+    env_id, env_kwargs = "sb3_naf/Reacher3FixedTarget-v0", {"start_noise": 0.0, "max_episode_steps": 10}
+
+    def env():
+        return make_vec_env(env_id, n_envs=1, seed=0, env_kwargs=env_kwargs)
+
+    def callbacks():
+        tvlg = TVLGModel.from_env(gym.make(env_id, **env_kwargs))
+        refit = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=2, store_episodes=4)
+        return refit, ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=2)
+
+    def model():
+        noise = NormalActionNoise(np.zeros(3), 0.3 * np.ones(3))
+        kwargs = {"learning_starts": 10, "batch_size": 16, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16]}}
+        return NAF("MlpPolicy", env(), seed=0, action_noise=noise, **kwargs, **paper_schedule(1, 3))
+
+    n, m = 60, 40
+    first = model()
+    refit, imagination = callbacks()
+    first.learn(n, callback=[refit, imagination])
+    first.set_env(env())
+    same_generators()
+    first.learn(m, callback=[refit, imagination], reset_num_timesteps=False)
+    in_place = state_of(first, imagination)
+
+    second = model()
+    refit, imagination = callbacks()
+    second.learn(n, callback=[refit, imagination])
+    second.save(tmp_path / "model")
+    second.save_replay_buffer(tmp_path / "buffer")
+    refit.save(str(tmp_path / "refit"))
+    imagination.save(str(tmp_path / "imagination"))
+    loaded = NAF.load(tmp_path / "model", env=env())
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    refit, imagination = callbacks()
+    refit.load(str(tmp_path / "refit"))
+    imagination.load(str(tmp_path / "imagination"))
+    same_generators()
+    loaded.learn(m, callback=[refit, imagination], reset_num_timesteps=False)
+    resumed = state_of(loaded, imagination)
+    assert in_place["counters"][1] > 0
+    assert_same(in_place, resumed)

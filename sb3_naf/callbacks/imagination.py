@@ -619,11 +619,11 @@ class ImaginationRolloutCallback(BaseCallback):
         state = {key: getattr(self, key) for key in self._STATE}
         state["rng"] = self.rng.bit_generator.state
         state["diagnostics_rng"] = self._diagnostics_rng.bit_generator.state
-        state["model_rng"] = None
+        # a learned model's generator (its samples along rollouts) goes on where it was; its fit is saved by its owner
+        # (an ensemble the callback refits: beside this file; TVLG: LearnedILQGCallback.save)
+        state["model_rng"] = self.dynamics.random_state() if isinstance(self.dynamics, LearnedDynamicsModel) else None
         if isinstance(self.dynamics, BufferFittedModel) and callable(getattr(self.dynamics, "save", None)):
             self.dynamics.save(path + "_model.pt")  # type: ignore[attr-defined]
-            state["model_rng"] = getattr(getattr(self.dynamics, "np_random", None), "bit_generator", None)
-            state["model_rng"] = state["model_rng"].state if state["model_rng"] is not None else None
         with open(path + ".pkl", "wb") as file:
             pickle.dump(state, file)
 
@@ -646,10 +646,10 @@ class ImaginationRolloutCallback(BaseCallback):
         if os.path.exists(path + "_model.pt"):
             if not isinstance(self.dynamics, BufferFittedModel):
                 raise ValueError(f"{path}_model.pt holds a learned model, but this callback was given {self.dynamics!r}")
-            termination_fn = getattr(self.dynamics, "termination_fn", None)
-            loaded = type(self.dynamics).load(path + "_model.pt", termination_fn=termination_fn)  # type: ignore[attr-defined]
-            own = {"termination_fn", "device"}
+            functions = {"termination_fn": self.dynamics.termination_fn, "reward_fn": self.dynamics.reward_fn}  # type: ignore[attr-defined]
+            loaded = type(self.dynamics).load(path + "_model.pt", **functions)  # type: ignore[attr-defined]
+            own = {"termination_fn", "reward_fn", "reward_source", "custom_termination", "device"}
             self.dynamics.__dict__.update({k: v for k, v in vars(loaded).items() if k not in own})
-            if state["model_rng"] is not None:
-                self.dynamics.np_random.bit_generator.state = state["model_rng"]  # type: ignore[attr-defined]
+        if isinstance(self.dynamics, LearnedDynamicsModel):
+            self.dynamics.set_random_state(state["model_rng"])
         return self

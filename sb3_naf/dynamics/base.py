@@ -260,6 +260,21 @@ class LearnedDynamicsModel(DynamicsModel):
         :param seed: ``None``: fresh entropy
         """
 
+    #: the attribute that holds the model's ``np.random.Generator`` (None: it has none), carried across a resume by
+    #: :meth:`random_state` / :meth:`set_random_state`
+    rng_attribute: str | None = None
+
+    def random_state(self) -> dict[str, Any] | None:
+        """:return: the state of the model's generator (what an imagination callback's ``save`` keeps), or None"""
+        if self.rng_attribute is None:
+            return None
+        return getattr(self, self.rng_attribute).bit_generator.state
+
+    def set_random_state(self, state: dict[str, Any] | None) -> None:
+        """:param state: what :meth:`random_state` returned (None: nothing to restore)"""
+        if state is not None and self.rng_attribute is not None:
+            getattr(self, self.rng_attribute).bit_generator.state = state
+
 
 class BufferFittedModel(LearnedDynamicsModel):
     """A learned model that :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` refits on the real transitions of

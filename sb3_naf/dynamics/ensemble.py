@@ -301,6 +301,8 @@ class EnsembleModel(BufferFittedModel):
     :param device: torch device (``"auto"``: CUDA when available)
     """
 
+    rng_attribute = "np_random"
+
     def __init__(
         self,
         observation_space: spaces.Space,

@@ -382,6 +382,8 @@ class TVLGModel(LearnedDynamicsModel):
     #: observations are the model's states (with the time index appended): imagination records no simulator state
     records_simulator_state = False
 
+    rng_attribute = "rng"
+
     def __init__(
         self,
         observation_dim: int,
