@@ -122,3 +122,52 @@ def test_diagnostics_change_no_training_run() -> None:
         runs.append((buffer.imagined_observations.copy(), [p.detach().clone() for p in model.policy.parameters()]))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert all(bool((a == b).all()) for a, b in zip(runs[0][1], runs[1][1], strict=True))
+
+
+class Drifting(LearnedDynamicsModel):
+    """A synthetic learned model on InvertedPendulum's observations: each step adds 0.1 to the cart position, and its
+    'disagreement' is that position, so the cut-off step is known in advance."""
+
+    is_fitted = True
+
+    def __init__(self) -> None:
+        self.state_dim = self.tangent_dim = 4
+        self.action_dim = 1
+        self.action_low, self.action_high = np.array([-3.0]), np.array([3.0])
+
+    def seed(self, seed: int | None = None) -> None:
+        pass
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
+        next_states = states.copy()
+        next_states[:, 0] += 0.1
+        return StepResult(next_states, np.ones(len(states)), np.zeros(len(states), bool))
+
+    def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        return np.abs(states[:, 0])
+
+    def linearize(self, states, actions):
+        raise NotImplementedError
+
+    def reward_expansion(self, states, actions):
+        raise NotImplementedError
+
+
+def test_max_disagreement_cuts_rollouts_where_the_model_is_unsure() -> None:
+    """Starts near x = 0: steps whose start has |x| > 0.25 are dropped, so a rollout keeps 3 steps (x = 0, 0.1, 0.2
+    ... plus the start's own offset), and the last kept step is a truncation, never a termination."""
+    callback = ImaginationRolloutCallback(
+        Drifting(), rollout_length=6, n_rollouts=8, rollout_freq=5, max_disagreement=0.25, model_error_freq=None
+    )
+    model = NAF("MlpPolicy", ENV, seed=0, **small())
+    model.learn(60, callback=callback)
+    buffer = model.replay_buffer
+    k = buffer.imagined_size()
+    assert k > 0 and callback.n_cut_by_disagreement > 0
+    assert np.all(np.abs(buffer.imagined_observations[:k, 0]) <= 0.25 + 1e-6)
+    assert buffer.imagined_terminated[:k].sum() == 0
+    assert callback.n_transitions + callback.n_cut_by_disagreement == 6 * callback.n_rollouts_done
+    with pytest.raises(ValueError, match="max_disagreement"):
+        NAF("MlpPolicy", ENV, **small()).learn(
+            10, callback=ImaginationRolloutCallback(SimulatorAsLearned(), max_disagreement=1.0)
+        )

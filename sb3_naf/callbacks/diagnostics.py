@@ -58,7 +58,7 @@ def rollout_errors(
     :param truth_model: the true simulator (a :class:`~sb3_naf.dynamics.MujocoModel` that recorded the starts)
     :param starts: the starts both began from (with the simulator records the true model needs)
     :param observation_std: (obs_dim,) per-dimension std of the real observations, the error's scale
-    :param learned_model: the learned model, for its members' disagreement (a model with ``disagreement``)
+    :param learned_model: the learned model, for its members' disagreement (``LearnedDynamicsModel.disagreement``)
     :return: the errors per step k
     """
     length = imagined.actions.shape[1]
@@ -80,7 +80,9 @@ def rollout_errors(
         reward_error[k] = float(np.mean(np.abs(imagined.rewards[rows, k] - truth.rewards[rows, k])))
         if callable(member_spread):
             obs_k = imagined.observations.reshape(m, length, -1)[rows, k]
-            disagreement[k] = float(np.mean(member_spread(obs_k, imagined.actions[rows, k])))
+            spread = member_spread(obs_k, imagined.actions[rows, k])
+            if spread is not None:
+                disagreement[k] = float(np.mean(spread))
     return RolloutErrors(obs_error, reward_error, count, disagreement)
 
 

@@ -100,6 +100,9 @@ class ImaginationRolloutCallback(BaseCallback):
         buffer every this many env steps (summed over envs; first fit at ``learning_starts``); rollouts wait for the
         first fit. A :class:`~sb3_naf.dynamics.LearnedDynamicsModel` fitted elsewhere (TVLG) imagines once fitted
     :param model_train_kwargs: keyword arguments of ``fit_replay_buffer``
+    :param max_disagreement: for a model with a :meth:`~sb3_naf.dynamics.LearnedDynamicsModel.disagreement` (the
+        ensemble): a rollout is cut off before its first step whose disagreement exceeds this (the rollout ends there
+        as a truncation; logged ``imagination/cut_by_disagreement``); None: rollouts run their length
     :param model_error_freq: diagnostics of a learned model on a MuJoCo env (in-process envs): every this many rollout
         batches, the batch's starts and actions are also stepped on the true simulator, and the error per rollout step
         k is logged (``imagination/model_error_k<k>``: RMS of (imagined - true) next observation over rollouts and
@@ -124,6 +127,7 @@ class ImaginationRolloutCallback(BaseCallback):
         stop_after_episodes: int | None = None,
         model_train_freq: int = 1000,
         model_train_kwargs: dict[str, Any] | None = None,
+        max_disagreement: float | None = None,
         model_error_freq: int | None = 10,
         target_freq: int = 1000,
         seed: int | None = None,
@@ -154,6 +158,11 @@ class ImaginationRolloutCallback(BaseCallback):
         self.model_train_kwargs = dict(model_train_kwargs or {})
         self.seed = seed
         self.model_error_freq = model_error_freq
+        if max_disagreement is not None and max_disagreement <= 0:
+            raise ValueError(f"max_disagreement must be > 0 or None, got {max_disagreement}")
+        self.max_disagreement = max_disagreement
+        #: imagined steps dropped by the disagreement cut-off
+        self.n_cut_by_disagreement = 0
         self.target_freq = int(target_freq)
         #: one entry per diagnosed batch: ``{"num_timesteps", "observation", "reward", "count", "disagreement"}``
         #: (arrays over rollout steps k = 1..l)
@@ -274,6 +283,12 @@ class ImaginationRolloutCallback(BaseCallback):
                 f"{type(dynamics).__name__} has a fit_replay_buffer method but is not a BufferFittedModel: subclass "
                 "sb3_naf.dynamics.BufferFittedModel (or LearnedDynamicsModel for a model fitted elsewhere), so that "
                 "the callback refits it and waits for its first fit"
+            )
+        if self.max_disagreement is not None and (
+            not isinstance(dynamics, LearnedDynamicsModel) or type(dynamics).disagreement is LearnedDynamicsModel.disagreement
+        ):
+            raise ValueError(
+                f"max_disagreement needs a model that measures its disagreement (an EnsembleModel), got {dynamics!r}"
             )
         action_shape = env.action_space.shape
         if dynamics.action_dim != int(np.prod(action_shape)):
@@ -484,12 +499,28 @@ class ImaginationRolloutCallback(BaseCallback):
             return None
         assert self.dynamics is not None
         rollouts = self.dynamics.imagine(starts, self._policy(m), length)
+        if self.max_disagreement is not None:
+            rollouts = self._cut_by_disagreement(rollouts)
         due = self._truth is not None and self.n_batches % self.model_error_freq == 0  # type: ignore[operator]
         self.n_batches += 1
         if due:
             self._log_model_errors(starts, rollouts)
         self._write(rollouts)
         return rollouts
+
+    def _cut_by_disagreement(self, rollouts: ImaginedRollouts) -> ImaginedRollouts:
+        """Each rollout ends before its first step whose disagreement exceeds ``max_disagreement`` (a truncation)."""
+        assert isinstance(self.dynamics, LearnedDynamicsModel) and self.max_disagreement is not None
+        valid = rollouts.valid
+        m, length = valid.shape
+        spread = np.zeros((m, length))
+        flat = rollouts.observations.reshape(m, length, -1)
+        spread[valid] = self.dynamics.disagreement(flat[valid], rollouts.actions[valid])  # type: ignore[index]
+        beyond = np.cumsum(spread > self.max_disagreement, axis=1) > 0  # that step and all after it
+        kept = valid & ~beyond
+        self.n_cut_by_disagreement += int((valid & beyond).sum())
+        self.logger.record("imagination/cut_by_disagreement", self.n_cut_by_disagreement)
+        return rollouts._replace(valid=kept, terminated=rollouts.terminated & kept)
 
     def _log_model_errors(self, starts: ImaginationStarts, rollouts: ImaginedRollouts) -> None:
         """The learned rollouts against the true simulator from the same starts under the same actions."""
@@ -597,6 +628,7 @@ class ImaginationRolloutCallback(BaseCallback):
         "_steps_since_fit",
         "_seeded",
         "n_batches",
+        "n_cut_by_disagreement",
         "_steps_since_target",
         "model_errors",
         "target_stats",

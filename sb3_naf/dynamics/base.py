@@ -260,6 +260,16 @@ class LearnedDynamicsModel(DynamicsModel):
         :param seed: ``None``: fresh entropy
         """
 
+    def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
+        """
+        How uncertain the model is about each step, for models that can say (an ensemble's spread of its members).
+
+        :param states: (B, state_dim)
+        :param actions: (B, action_dim), env units
+        :return: (B,) non-negative, or None for a model without such a measure
+        """
+        return None
+
     #: the attribute that holds the model's ``np.random.Generator`` (None: it has none), carried across a resume by
     #: :meth:`random_state` / :meth:`set_random_state`
     rng_attribute: str | None = None

@@ -768,7 +768,7 @@ class EnsembleModel(BufferFittedModel):
             return next_obs, rewards, out_var[:, : self.state_dim], out_var[:, self.state_dim]
         return next_obs, rewards
 
-    def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:  # type: ignore[override]
         """
         How much the elites disagree on the next observation: the std over elites of their mean predictions, per
         observation dimension in units of the fitted targets' std, averaged over the dimensions (epistemic spread;

@@ -1,0 +1,192 @@
+"""
+Why imagination on learned models does not accelerate: NAF + ImR on a learned model (the NN ensemble or TVLG), run as
+``benchmarks/acceleration.py`` / ``learned_models.py`` run it, with the callback's diagnostics on every batch:
+
+- the model error per rollout step k against the true simulator from the same starts under the same actions (RMS
+  in units of the real observations' std, and the absolute reward error), over training;
+- the ensemble's disagreement along the rollouts;
+- the Bellman targets on imagined rows against real ones (mean and largest absolute value);
+- the greedy policy's evaluation return.
+
+Writes ``results/<tag>.json`` (every diagnosed batch), ``<tag>.md`` (a table per training phase) and ``<tag>.png``.
+
+    python benchmarks/model_error.py --env Reacher-v5 --model ensemble --samples 10000
+    python benchmarks/model_error.py --env sb3_naf/Peg-v0 --model tvlg --samples 4000 --eval-every 500
+"""
+
+import argparse
+import itertools
+import os
+import sys
+import time
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
+from learning import build_experiment, evaluate, make_eval_env
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """One diagnosed run. :return: the diagnostics, the evaluations and the run's settings"""
+    import gymnasium as gym
+    import torch as th
+
+    from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback
+    from sb3_naf.common.buffers import paper_schedule
+    from sb3_naf.dynamics import EnsembleModel, TVLGModel
+
+    th.set_num_threads(1)
+    tau = 0.005 if args.spread_tau else None
+    experiment = build_experiment("naf", args.env, args.seed, **paper_schedule(1, args.rollout_length, tau=tau))
+    model = experiment.model
+    callbacks: list[Any] = list(experiment.callbacks)
+    if args.model == "ensemble":
+        dynamics: Any = EnsembleModel.from_env(gym.make(args.env), reward_fn="known" if args.known_reward else None)
+        kwargs: dict[str, Any] = {"model_train_freq": args.model_train_freq}
+    else:
+        dynamics = TVLGModel.from_env(gym.make(args.env))
+        callbacks.append(LearnedILQGCallback(dynamics, ilqg_fraction=0.0, refit_every=5, store_episodes=10))
+        kwargs = {}
+    length = args.rollout_length
+    imagination = ImaginationRolloutCallback(
+        dynamics,
+        rollout_length=length,
+        n_rollouts=length,
+        rollout_freq=length,
+        model_error_freq=args.model_error_freq,
+        target_freq=args.target_freq,
+        **kwargs,
+    )
+    callbacks.append(imagination)
+    eval_env = make_eval_env(experiment, args.seed + 20_000)
+    evaluations: list[dict[str, float]] = []
+    start = time.perf_counter()
+
+    def record(algo: Any, n_samples: int) -> None:
+        mean, std = evaluate(algo, eval_env, args.eval_episodes)
+        evaluations.append({"samples": n_samples, "eval_mean": float(mean), "eval_std": float(std)})
+        last = imagination.model_errors[-1] if imagination.model_errors else None
+        error = f", model error k=1 {last['observation'][0]:.3f} k={length} {last['observation'][-1]:.3f}" if last else ""
+        print(f"{args.env} {args.model} seed {args.seed} @ {n_samples}: return {mean:.2f}{error}", flush=True)
+
+    callbacks.append(budget_evaluation(lambda algo: algo.num_timesteps, args.samples, args.eval_every, record))
+    model.learn(args.samples, callback=callbacks)
+    return {
+        "evaluations": evaluations,
+        "model_errors": [{k: np.asarray(v).tolist() for k, v in entry.items()} for entry in imagination.model_errors],
+        "targets": imagination.target_stats,
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
+    """The diagnosed batches in ``n_phases`` equal spans of training: mean error per k, disagreement, targets."""
+    errors = result["model_errors"]
+    if not errors:
+        return []
+    end = max(entry["num_timesteps"] for entry in errors)
+    rows = []
+    edges = np.linspace(0, end, n_phases + 1)
+    for lo, hi in itertools.pairwise(edges):
+        part = [e for e in errors if lo < e["num_timesteps"] <= hi]
+        targets = [t for t in result["targets"] if lo < t["num_timesteps"] <= hi]
+        if not part:
+            continue
+        obs = np.nanmean(np.array([e["observation"] for e in part], dtype=float), axis=0)
+        reward = np.nanmean(np.array([e["reward"] for e in part], dtype=float), axis=0)
+        disagreement = np.nanmean(np.array([e["disagreement"] for e in part], dtype=float), axis=0)
+        rows.append(
+            {
+                "steps": f"{int(lo)}-{int(hi)}",
+                "obs_error_k1": obs[0],
+                "obs_error_kl": obs[-1],
+                "reward_error_k1": reward[0],
+                "reward_error_kl": reward[-1],
+                "disagreement_k1": disagreement[0],
+                "disagreement_kl": disagreement[-1],
+                "target_real": np.mean([t["real_mean"] for t in targets]) if targets else np.nan,
+                "target_imagined": np.mean([t["imagined_mean"] for t in targets]) if targets else np.nan,
+                "target_imagined_absmax": max((t["imagined_absmax"] for t in targets), default=np.nan),
+                "target_real_absmax": max((t["real_absmax"] for t in targets), default=np.nan),
+            }
+        )
+    return rows
+
+
+def plot(result: dict[str, Any], path: str, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    errors = result["model_errors"]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    if errors:
+        steps = np.array([e["num_timesteps"] for e in errors])
+        obs = np.array([e["observation"] for e in errors], dtype=float)
+        for k in sorted({0, obs.shape[1] // 2, obs.shape[1] - 1}):
+            axes[0].plot(steps, obs[:, k], label=f"k = {k + 1}")
+        axes[0].set_yscale("log")
+        axes[0].set_xlabel("real env steps")
+        axes[0].set_ylabel("obs error (RMS / real std)")
+        axes[0].legend()
+    targets = result["targets"]
+    if targets:
+        steps = [t["num_timesteps"] for t in targets]
+        axes[1].plot(steps, [t["real_mean"] for t in targets], label="real rows: mean")
+        axes[1].plot(steps, [t["imagined_mean"] for t in targets], label="imagined rows: mean")
+        axes[1].plot(steps, [t["imagined_absmax"] for t in targets], ":", label="imagined rows: max |y|")
+        axes[1].plot(steps, [t["real_absmax"] for t in targets], ":", label="real rows: max |y|")
+        axes[1].set_yscale("symlog")
+        axes[1].set_xlabel("real env steps")
+        axes[1].set_ylabel("Bellman target y")
+        axes[1].legend()
+    evaluations = result["evaluations"]
+    axes[2].plot([e["samples"] for e in evaluations], [e["eval_mean"] for e in evaluations])
+    axes[2].set_xlabel("real env steps")
+    axes[2].set_ylabel("evaluation return")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="Reacher-v5")
+    parser.add_argument("--model", choices=("ensemble", "tvlg"), default="ensemble")
+    parser.add_argument("--samples", type=int, default=10_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rollout-length", type=int, default=10)
+    parser.add_argument("--spread-tau", action="store_true", help="paper_schedule(tau=0.005): the tau / (1 + l) rows")
+    parser.add_argument("--known-reward", action="store_true", help="ensemble: the env's reward of predicted steps")
+    parser.add_argument("--model-train-freq", type=int, default=1000, help="ensemble refits (acceleration.py: 1000)")
+    parser.add_argument("--model-error-freq", type=int, default=1)
+    parser.add_argument("--target-freq", type=int, default=250)
+    parser.add_argument("--eval-every", type=int, default=1000)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--phases", type=int, default=5)
+    parser.add_argument("--tag", default=None)
+    parser.add_argument("--out", default=RESULTS_DIR)
+    args = parser.parse_args()
+    tag = args.tag or f"model_error_{args.model}_{args.env.split('/')[-1]}"
+    result = run(args)
+    result["phases"] = phases(result, args.phases)
+    os.makedirs(args.out, exist_ok=True)
+    meta = metadata()
+    write_json(os.path.join(args.out, f"{tag}.json"), {"meta": meta, **result})
+    plot(result, os.path.join(args.out, f"{tag}.png"), f"{args.env}: NAF + ImR ({args.model}), seed {args.seed}")
+    header = list(result["phases"][0]) if result["phases"] else []
+    cells = [[f"{v:.4g}" if isinstance(v, float) else v for v in row.values()] for row in result["phases"]]
+    table = markdown_table(header, cells) if cells else "(no diagnosed batch)"
+    with open(os.path.join(args.out, f"{tag}.md"), "w") as file:
+        file.write(f"# Model error of {args.model} imagination on {args.env}\n\n{meta_markdown(meta)}\n\n{table}\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
