@@ -1,8 +1,14 @@
 """
 NAF in the rl-zoo3 workflow (``python -m sb3_naf.train``, ``sb3_naf.enjoy``, ``sb3_naf.record_video``).
 
-:func:`register` makes rl-zoo3 (``pip install sb3_naf[zoo]``) know the algorithm ``naf`` and the hyperparameter keys
-of sb3_naf; the entry points call it before rl-zoo3 parses its arguments, so every rl-zoo3 flag works unchanged.
+:class:`NAFExperimentManager`, a subclass of rl-zoo3's ``ExperimentManager`` (``pip install sb3_naf[zoo]``), knows
+the algorithm ``naf`` and the hyperparameter keys of sb3_naf from tables of its own (:data:`ALGORITHMS`,
+:data:`SAMPLERS`, :data:`CONVERTERS`); ``python -m sb3_naf.train`` runs rl-zoo3's own ``train()`` with it
+(:func:`rl_zoo3_function`), so every rl-zoo3 flag works unchanged. Importing this module or calling
+:func:`build_experiment` changes nothing in rl-zoo3: its ``ExperimentManager``, ``ALGOS``, ``HYPERPARAMS_SAMPLER``
+and ``HYPERPARAMS_CONVERTER`` stay as they are for every other algorithm and user (tested with rl-zoo3 2.9.2,
+:data:`TESTED_RL_ZOO3`; the rl-zoo3 names beyond its public methods that this module relies on are listed in
+:class:`NAFExperimentManager`, :func:`rl_zoo3_function` and :func:`rl_zoo3_algorithms_added`).
 
 YAML keys that sb3_naf adds to rl-zoo3's (``zoo_configs/naf.yml`` is the packaged file, :func:`default_config_path`):
 
@@ -12,8 +18,10 @@ YAML keys that sb3_naf adds to rl-zoo3's (``zoo_configs/naf.yml`` is the package
   noise types (``normal``, ``ornstein-uhlenbeck``) are rl-zoo3's own.
 - ``imagination_schedule: [I, l]`` (or ``{updates_per_step: I, rollout_length: l}``, optionally with
   ``imagined_buffer_size`` and ``tau``): Algorithm 2's update schedule, the arguments of
-  :func:`sb3_naf.common.buffers.paper_schedule` (``gradient_steps``, ``replay_buffer_class``,
-  ``replay_buffer_kwargs``), for use with ``callback: - sb3_naf.callbacks.ImaginationRolloutCallback: {...}``.
+  :func:`sb3_naf.common.buffers.paper_schedule`: ``gradient_steps`` (= I, the real minibatches of each ``train()``
+  call), ``replay_buffer_class`` and ``replay_buffer_kwargs`` (with the ``ImaginationSchedule`` of l imagined
+  minibatches per real one, which adds the I * l imagined updates while an imagination callback runs), and ``tau``
+  when given; for use with ``callback: - sb3_naf.callbacks.ImaginationRolloutCallback: {...}``.
   Setting any of those arguments beside it is an error, except that a schedule given with ``-params`` replaces the
   file's values (``-params "imagination_schedule:[1, 10]"`` on the packaged file); ``null`` means no schedule.
 - ``replay_buffer_class`` may be a dotted class path (``sb3_naf.common.buffers.ImaginationReplayBuffer``).
@@ -28,36 +36,51 @@ callback, wrapper, policy or buffer class that cannot be imported are errors nam
 
 import argparse
 import contextlib
+import copy
 import dataclasses
 import difflib
-import functools
 import importlib
+import importlib.util
 import inspect
 import io
 import os
 import re
 import sys
 import tempfile
+import types
 from collections.abc import Callable, Collection, Iterator, Mapping
-from typing import Any
+from pprint import pprint
+from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
+import optuna
+import rl_zoo3
 import yaml
 from gymnasium import spaces
 from rl_zoo3 import hyperparams_opt as zoo_hyperparams_opt
 from rl_zoo3 import utils as zoo_utils
+from rl_zoo3.callbacks import TrialEvalCallback
 from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_naf import NAF
 from sb3_naf.common.buffers import ImaginationReplayBuffer, paper_schedule
 from sb3_naf.common.noise import PrecisionOUNoise
+from sb3_naf.common.schedule import ImaginationSchedule
 
 #: name of the algorithm in rl-zoo3 (``--algo naf``)
 ALGO_NAME = "naf"
+
+#: the rl-zoo3 version this module was written against and tested with (its private names, see NAFExperimentManager)
+TESTED_RL_ZOO3 = "2.9.2"
+
+#: the algorithms sb3_naf adds to rl-zoo3's (read-only; rl-zoo3's own table ``rl_zoo3.utils.ALGOS`` stays as it is)
+ALGORITHMS: Mapping[str, type[BaseAlgorithm]] = types.MappingProxyType({ALGO_NAME: NAF})
 
 #: the ``noise_type`` of NAF-P exploration (:class:`~sb3_naf.common.noise.PrecisionOUNoise`)
 PRECISION_OU = "precision-ou"
@@ -106,9 +129,6 @@ RESERVED_KEYS: dict[str, str] = {
 }
 
 _DOTTED_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)+$")
-
-# Marks the ExperimentManager methods wrapped by register() (so that it installs them once).
-_HOOK_ATTR = "_sb3_naf_hook"
 
 
 def default_config_path() -> str:
@@ -288,7 +308,7 @@ def check_hyperparameters(
     Check the hyperparameters of one env before rl-zoo3 builds anything.
 
     :param hyperparams: the env's hyperparameters (file entry with the command line's ``-params`` applied)
-    :param algo: the rl-zoo3 algorithm name (a key of ``rl_zoo3.utils.ALGOS``)
+    :param algo: the algorithm name (a key of rl-zoo3's ``ALGOS`` or of :data:`ALGORITHMS`)
     :param env_id: the env id
     :param source: the hyperparameter file, for the messages
     :param cli_keys: the keys that came from ``-params`` / ``--hyperparams`` (named as such in the messages)
@@ -300,7 +320,7 @@ def check_hyperparameters(
     def where(key: str) -> str:
         return f"-params / --hyperparams, env {env_id!r}" if key in cli_keys else f"{source}, env {env_id!r}"
 
-    algo_class = zoo_utils.ALGOS.get(algo)
+    algo_class = algorithms().get(algo)
     accepts_any = algo_class is None or any(
         p.kind is inspect.Parameter.VAR_KEYWORD for p in inspect.signature(algo_class).parameters.values()
     )
@@ -440,76 +460,6 @@ def make_precision_noise(hyperparams: dict[str, Any], action_space: spaces.Space
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# rl-zoo3 hooks
-
-
-def _read_hyperparameters(original: Callable[..., Any]) -> Callable[..., Any]:
-    """:param original: ``ExperimentManager.read_hyperparameters`` :return: it, with the checks before and after"""
-
-    @functools.wraps(original)
-    def read_hyperparameters(self: ExperimentManager) -> tuple[dict[str, Any], dict[str, Any]]:
-        env_id = self.env_name.gym_id
-        check_env_entry(self.config, env_id, ("atari", "default") if getattr(self, "_is_atari", False) else ("default",))
-        hyperparams, saved_hyperparams = original(self)
-        if self.storage and self.study_name and self.trial_id:  # rl-zoo3's condition for loading a trial
-            trial_params = self.load_trial(self.storage, self.study_name, self.trial_id, convert=False)
-            if apply_trial_knobs(hyperparams, trial_params):
-                # config.yml: what is trained (the knobs inside the callbacks and the schedule, not beside them)
-                saved_hyperparams.clear()
-                saved_hyperparams.update((key, hyperparams[key]) for key in sorted(hyperparams))
-        check_hyperparameters(
-            hyperparams,
-            self.algo,
-            env_id,
-            self.config,
-            cli_keys=set(self.custom_hyperparams or {}),
-            n_timesteps=self.n_timesteps,
-        )
-        schedule = hyperparams.get(IMAGINATION_KEY)
-        if schedule is not None and IMAGINATION_KEY in (self.custom_hyperparams or {}):
-            # The schedule of -params replaces the file's values: drop them, so that config.yml is what was trained
-            replaced = sorted(key for key in imagination_arguments(schedule) if key in hyperparams)
-            for key in replaced:
-                del hyperparams[key]
-                saved_hyperparams.pop(key, None)
-            if replaced and self.verbose > 0:
-                print(f"{IMAGINATION_KEY} of -params replaces {replaced} of {self.config}")
-        return hyperparams, saved_hyperparams
-
-    return read_hyperparameters
-
-
-def _preprocess_hyperparams(original: Callable[..., Any]) -> Callable[..., Any]:
-    """:param original: ``ExperimentManager._preprocess_hyperparams`` :return: it, after sb3_naf's keys are expanded"""
-
-    @functools.wraps(original)
-    def preprocess_hyperparams(self: ExperimentManager, hyperparams: dict[str, Any]) -> Any:
-        return original(self, expand_hyperparameters(hyperparams))
-
-    return preprocess_hyperparams
-
-
-def _preprocess_action_noise(original: Callable[..., Any]) -> Callable[..., Any]:
-    """:param original: ``ExperimentManager._preprocess_action_noise`` :return: it, with ``noise_type: precision-ou``"""
-
-    @functools.wraps(original)
-    def preprocess_action_noise(
-        self: ExperimentManager, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any], env: VecEnv
-    ) -> dict[str, Any]:
-        noise_type = hyperparams.get("noise_type")
-        if not (isinstance(noise_type, str) and noise_type.strip() == PRECISION_OU):
-            return original(self, hyperparams, saved_hyperparams, env)
-        noise = make_precision_noise(hyperparams, env.action_space)
-        self.n_actions = noise.action_dim
-        hyperparams["action_noise"] = noise
-        if self.verbose > 0:
-            print(f"Applying {PRECISION_OU} noise: {noise}")
-        return hyperparams
-
-    return preprocess_action_noise
-
-
-# ---------------------------------------------------------------------------------------------------------------------
 # Optuna (``--optimize``): what the paper calls sensitive, and more
 
 #: ``net_arch`` choices of the NAF sampler: separate V / mu / L towers (NAF's default) or one shared trunk
@@ -549,8 +499,8 @@ def sample_naf_params(trial: Any, n_actions: int, n_envs: int, additional_args: 
     size and type including NAF-P, batch normalisation; appendix, Sec. 6.1) plus towers vs trunk, gradient steps per
     env step (the paper's I), the target rate tau, the batch size and ``mu_penalty_coef``. The model-based knobs of
     the callbacks the file names (:data:`CALLBACK_KNOBS`: MPC / iLQG fraction, rollout length and count, refit
-    interval) are sampled beside these by the objective hook :func:`register` installs; with Algorithm 2's schedule in
-    the file, ``gradient_steps`` is its I and the rollout length its l.
+    interval) are sampled beside these by :meth:`NAFExperimentManager.trial_hyperparameters`; with Algorithm 2's
+    schedule in the file, ``gradient_steps`` is its I and the rollout length its l.
 
     :param trial: the Optuna trial
     :param n_actions: action dimension (for the noise)
@@ -641,60 +591,39 @@ def sample_callback_knobs(trial: Any, callbacks: Any) -> dict[str, Any]:
     }
 
 
-def _parsed_schedule(hyperparams: Mapping[str, Any]) -> tuple[int, int, int] | None:
+def trial_replay_buffer_kwargs(hyperparams: Mapping[str, Any], knobs: Mapping[str, Any]) -> dict[str, Any] | None:
     """
-    :param hyperparams: parsed hyperparameters (``imagination_schedule`` expanded)
-    :return: (I, l, imagined buffer size) of Algorithm 2's schedule, or None without one
+    The ``replay_buffer_kwargs`` of one trial's model when the file's buffer is an ``ImaginationReplayBuffer``: a
+    schedule of its own (a schedule is state, so two models never share one), and with Algorithm 2's schedule in the
+    file its l set to the trial's sampled rollout length (:data:`ROLLOUT_LENGTH_KNOB`) when the file's callbacks have
+    one. The schedule's I is the algorithm's ``gradient_steps``, sampled or the file's, and needs nothing here.
+
+    :param hyperparams: the parsed hyperparameters (``imagination_schedule`` expanded)
+    :param knobs: the trial's callback knobs (:func:`sample_callback_knobs`)
+    :return: the trial's ``replay_buffer_kwargs`` (a new dict), or None for another buffer
     """
-    kwargs = hyperparams.get("replay_buffer_kwargs") or {}
     buffer_class = hyperparams.get("replay_buffer_class")
     if not (isinstance(buffer_class, type) and issubclass(buffer_class, ImaginationReplayBuffer)):
         return None
-    if kwargs.get("real_ratio") is not None or "imagined_per_real" not in kwargs:
-        return None  # MBPO-style mixed minibatches: no I / l schedule
-    length = int(kwargs["imagined_per_real"])
-    steps = int(hyperparams.get("gradient_steps", 1 + length))
-    return max(1, steps // (1 + length)), length, int(kwargs.get("imagined_buffer_size", 100_000))
-
-
-def _objective(original: Callable[..., Any]) -> Callable[..., Any]:
-    """
-    :param original: ``ExperimentManager.objective``
-    :return: it, with the model-based knobs of the file's callbacks sampled too; with Algorithm 2's schedule in the
-        file, the sampler's ``gradient_steps`` is read as the schedule's I (so that the I * l imagined updates stay)
-    """
-
-    @functools.wraps(original)
-    def objective(self: ExperimentManager, trial: Any) -> Any:
-        saved_callbacks, saved_sampler = self.specified_callbacks, zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo]
-        knobs = sample_callback_knobs(trial, saved_callbacks)
-        schedule = _parsed_schedule(self._hyperparams)
-        if schedule is not None:
-            updates, length, size = schedule
-            length = int(knobs.get(ROLLOUT_LENGTH_KNOB, length))
-
-            def scheduled_sampler(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> Any:
-                params = saved_sampler(trial, n_actions, n_envs, additional_args)
-                per_step = int(params.pop("gradient_steps", updates))
-                params.update(paper_schedule(per_step, length, imagined_buffer_size=size))
-                return params
-
-            zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo] = scheduled_sampler
-        self.specified_callbacks = with_callback_knobs(saved_callbacks, knobs)
-        try:
-            return original(self, trial)
-        finally:
-            self.specified_callbacks = saved_callbacks
-            zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[self.algo] = saved_sampler
-
-    return objective
+    kwargs = dict(hyperparams.get("replay_buffer_kwargs") or {})
+    length = knobs.get(ROLLOUT_LENGTH_KNOB)
+    schedule = kwargs.get("schedule")
+    if isinstance(schedule, ImaginationSchedule):
+        if schedule.real_ratio is None and length is not None:
+            kwargs["schedule"] = ImaginationSchedule(imagined_per_real=int(length), spread_tau=schedule.spread_tau)
+        else:
+            kwargs["schedule"] = copy.deepcopy(schedule)
+    elif kwargs.get("imagined_per_real") is not None and kwargs.get("real_ratio") is None and length is not None:
+        # the buffer's shorthand for the paper schedule: each buffer builds its own schedule from it
+        kwargs["imagined_per_real"] = int(length)
+    return kwargs
 
 
 def apply_trial_knobs(hyperparams: dict[str, Any], trial_params: Mapping[str, Any]) -> list[str]:
     """
     For ``--trial-id``: move a stored trial's model-based knobs (``"<class>.<argument>"`` keys, which rl-zoo3's
     converters pass through) into the ``callback:`` entries, and with an ``imagination_schedule`` in the file its
-    sampled ``gradient_steps`` (the schedule's I) and rollout length into the schedule.
+    sampled ``gradient_steps`` (the schedule's I) and rollout length (its l) into the schedule.
 
     :param hyperparams: the env's hyperparameters with the trial's applied (modified in place)
     :param trial_params: the trial's raw parameters
@@ -717,37 +646,407 @@ def apply_trial_knobs(hyperparams: dict[str, Any], trial_params: Mapping[str, An
     return changed
 
 
-_HOOKS: dict[str, Callable[[Callable[..., Any]], Callable[..., Any]]] = {
-    "read_hyperparameters": _read_hyperparameters,
-    "_preprocess_hyperparams": _preprocess_hyperparams,
-    "_preprocess_action_noise": _preprocess_action_noise,
-    "objective": _objective,
-}
+#: an rl-zoo3 Optuna sampler: ``(trial, n_actions, n_envs, additional_args) -> constructor arguments``
+Sampler = Callable[[Any, int, int, dict[str, Any]], dict[str, Any]]
+#: an rl-zoo3 converter of a stored trial's raw parameters into hyperparameters (``--trial-id``)
+Converter = Callable[[dict[str, Any]], dict[str, Any]]
+
+#: the Optuna samplers of :data:`ALGORITHMS` (``--optimize``; rl-zoo3's ``HYPERPARAMS_SAMPLER`` stays as it is)
+SAMPLERS: Mapping[str, Sampler] = types.MappingProxyType({ALGO_NAME: sample_naf_params})
+#: the converters of :data:`ALGORITHMS` (``--trial-id``; rl-zoo3's ``HYPERPARAMS_CONVERTER`` stays as it is)
+CONVERTERS: Mapping[str, Converter] = types.MappingProxyType({ALGO_NAME: convert_naf_params})
 
 
-def register() -> None:
+def algorithms() -> dict[str, type[BaseAlgorithm]]:
     """
-    Make rl-zoo3 know NAF and sb3_naf's hyperparameter keys (idempotent): ``rl_zoo3.utils.ALGOS["naf"] = NAF``
-    (the dict rl-zoo3's train, enjoy and record_video scripts check ``--algo`` against), and ``ExperimentManager``'s
-    hyperparameter reading, preprocessing and action noise wrapped once for the keys of this module. Importing
-    sb3_naf also registers its ``sb3_naf/`` envs; gymnasium-robotics' envs are registered too when it is installed.
+    :return: rl-zoo3's algorithms and sb3_naf's (:data:`ALGORITHMS`), in a new dict: what ``--algo`` takes in the
+        sb3_naf entry points
     """
-    zoo_utils.ALGOS[ALGO_NAME] = NAF
-    # gymnasium-robotics' envs (FetchReach-v4 in the packaged file) resolve without --gym-packages when installed
+    return {**zoo_utils.ALGOS, **ALGORITHMS}
+
+
+def algorithm_class(algo: str, known: Mapping[str, type[BaseAlgorithm]] | None = None) -> type[BaseAlgorithm]:
+    """
+    :param algo: an algorithm name (``naf``, ``td3``, ...)
+    :param known: the table to look it up in (None: :func:`algorithms`)
+    :return: its class
+    :raise ValueError: for a name the table does not have
+    """
+    known = algorithms() if known is None else known
+    if algo not in known:
+        raise ValueError(f"unknown algorithm {algo!r}{_did_you_mean(algo, known)}; rl-zoo3 and sb3_naf know {sorted(known)}")
+    return known[algo]
+
+
+def import_env_packages() -> None:
+    """
+    Register gymnasium-robotics' envs (``FetchReach-v4`` of the packaged file) when it is installed, so that they
+    resolve without ``--gym-packages`` (which rl-zoo3's record_video does not have); sb3_naf's own ``sb3_naf/`` envs
+    are registered by ``import sb3_naf``. Envs are added to Gymnasium's registry; nothing of rl-zoo3 changes.
+    """
     with contextlib.suppress(ImportError):
-        import gymnasium as gym
         import gymnasium_robotics
 
         gym.register_envs(gymnasium_robotics)
-    # --optimize and --trial-id (the dicts exp_manager imported by name: the same objects)
-    zoo_hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_NAME] = sample_naf_params
-    zoo_hyperparams_opt.HYPERPARAMS_CONVERTER[ALGO_NAME] = convert_naf_params
-    for name, hook in _HOOKS.items():
-        method = ExperimentManager.__dict__[name]
-        if not getattr(method, _HOOK_ATTR, False):
-            wrapped = hook(method)
-            setattr(wrapped, _HOOK_ATTR, True)
-            setattr(ExperimentManager, name, wrapped)
+
+
+class NAFExperimentManager(ExperimentManager):
+    """
+    rl-zoo3's ``ExperimentManager`` with sb3_naf's additions, used by ``python -m sb3_naf.train`` and
+    :func:`build_experiment` (for every algorithm: TD3, SAC, DDPG files may use sb3_naf's keys and callbacks too).
+    rl-zoo3's own class, its tables and the runs of anyone using them are left as they are.
+
+    - ``--algo naf`` and its Optuna sampler and converter come from :data:`ALGORITHMS`, :data:`SAMPLERS` and
+      :data:`CONVERTERS` (class attributes, looked up before rl-zoo3's ``ALGOS``, ``HYPERPARAMS_SAMPLER`` and
+      ``HYPERPARAMS_CONVERTER``, which are only read).
+    - :meth:`read_hyperparameters`: sb3_naf's checks and keys (:func:`check_hyperparameters`,
+      :func:`expand_hyperparameters`), the stored knobs of ``--trial-id`` back in the callbacks and the schedule;
+      :meth:`_preprocess_action_noise`: ``noise_type: precision-ou``.
+    - ``--optimize``: :meth:`trial_hyperparameters` samples a trial's hyperparameters, the model-based knobs of the
+      file's callbacks and the schedule's l. rl-zoo3 runs ``study.optimize(n_jobs=n)`` in n threads on this one
+      manager, so all of a trial's state lives in the trial and in local variables of its :meth:`objective` call,
+      never on the manager or in module globals.
+
+    rl-zoo3 has no plugin interface. Written against and tested with rl-zoo3 2.9.2; beyond its public methods this
+    class relies on:
+
+    - the private methods ``_preprocess_hyperparams`` and ``_save_config`` (called: rl-zoo3's parsing of a
+      hyperparameter dict and its ``config.yml`` / ``args.yml``), ``_preprocess_action_noise`` (overridden and
+      called: rl-zoo3 builds the action noise there, once the env exists) and ``_load_pretrained_agent``
+      (overridden: ``-i`` loads with :attr:`algo_class`), and the attribute ``_hyperparams`` (set: rl-zoo3's
+      ``hyperparameters_optimization`` stores it in the study's user attributes);
+    - :meth:`setup_experiment` and :meth:`objective` follow rl-zoo3 2.9.2's step for step, because rl-zoo3's read
+      the algorithm class and the sampler from its module-level ``ALGOS`` / ``HYPERPARAMS_SAMPLER``: here they come
+      from :attr:`algo_class` and :meth:`hyperparams_sampler`.
+
+    The arguments are rl-zoo3's (see ``rl_zoo3.train``).
+    """
+
+    #: algorithms beyond rl-zoo3's ``ALGOS`` (looked up first)
+    extra_algorithms: ClassVar[Mapping[str, type[BaseAlgorithm]]] = ALGORITHMS
+    #: their Optuna samplers, looked up before rl-zoo3's ``HYPERPARAMS_SAMPLER``
+    extra_samplers: ClassVar[Mapping[str, Sampler]] = SAMPLERS
+    #: their converters, looked up before rl-zoo3's ``HYPERPARAMS_CONVERTER``
+    extra_converters: ClassVar[Mapping[str, Converter]] = CONVERTERS
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        import_env_packages()  # rl-zoo3's __init__ looks the env up in Gymnasium's registry
+        super().__init__(*args, **kwargs)
+
+    @classmethod
+    def algorithms(cls) -> dict[str, type[BaseAlgorithm]]:
+        """:return: rl-zoo3's algorithms and this class's extra ones, in a new dict (``--algo``'s choices)"""
+        return {**zoo_utils.ALGOS, **cls.extra_algorithms}
+
+    @property
+    def algo_class(self) -> type[BaseAlgorithm]:
+        """The class of ``--algo``."""
+        return algorithm_class(self.algo, self.algorithms())
+
+    def hyperparams_sampler(self) -> Sampler:
+        """:return: the Optuna sampler of ``--algo``"""
+        sampler = self.extra_samplers.get(self.algo) or zoo_hyperparams_opt.HYPERPARAMS_SAMPLER.get(self.algo)
+        if sampler is None:
+            known = sorted({*zoo_hyperparams_opt.HYPERPARAMS_SAMPLER, *self.extra_samplers})
+            raise ValueError(f"--optimize: no hyperparameter sampler for --algo {self.algo!r}; there are samplers for {known}")
+        return sampler
+
+    def hyperparams_converter(self) -> Converter:
+        """:return: the converter of ``--algo``'s stored trial parameters (``--trial-id``)"""
+        converter = self.extra_converters.get(self.algo) or zoo_hyperparams_opt.HYPERPARAMS_CONVERTER.get(self.algo)
+        if converter is None:
+            known = sorted({*zoo_hyperparams_opt.HYPERPARAMS_CONVERTER, *self.extra_converters})
+            raise ValueError(f"--trial-id: no parameter converter for --algo {self.algo!r}; there are converters for {known}")
+        return converter
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # hyperparameters
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """
+        rl-zoo3's, with sb3_naf's checks before (the env's entry) and after (:func:`check_hyperparameters`), a stored
+        trial's knobs put back into the callbacks and the schedule (``--trial-id``, :func:`apply_trial_knobs`), a
+        schedule of ``-params`` replacing the file's values, and sb3_naf's keys expanded
+        (:func:`expand_hyperparameters`).
+
+        :return: the hyperparameters for ``_preprocess_hyperparams``, and those saved in ``config.yml`` (sb3_naf's
+            keys as written)
+        """
+        env_id = self.env_name.gym_id
+        check_env_entry(self.config, env_id, ("atari", "default") if self.is_atari(env_id) else ("default",))
+        hyperparams, saved_hyperparams = super().read_hyperparameters()
+        if self.storage and self.study_name and self.trial_id:  # rl-zoo3's condition for loading a trial
+            trial_params = self.load_trial(self.storage, self.study_name, self.trial_id, convert=False)
+            if apply_trial_knobs(hyperparams, trial_params):
+                # config.yml: what is trained (the knobs inside the callbacks and the schedule, not beside them)
+                saved_hyperparams.clear()
+                saved_hyperparams.update((key, hyperparams[key]) for key in sorted(hyperparams))
+        check_hyperparameters(
+            hyperparams,
+            self.algo,
+            env_id,
+            self.config,
+            cli_keys=set(self.custom_hyperparams or {}),
+            n_timesteps=self.n_timesteps,
+        )
+        schedule = hyperparams.get(IMAGINATION_KEY)
+        if schedule is not None and IMAGINATION_KEY in (self.custom_hyperparams or {}):
+            # The schedule of -params replaces the file's values: drop them, so that config.yml is what was trained
+            replaced = sorted(key for key in imagination_arguments(schedule) if key in hyperparams)
+            for key in replaced:
+                del hyperparams[key]
+                saved_hyperparams.pop(key, None)
+            if replaced and self.verbose > 0:
+                print(f"{IMAGINATION_KEY} of -params replaces {replaced} of {self.config}")
+        return expand_hyperparameters(hyperparams), saved_hyperparams
+
+    def load_trial(self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True) -> dict[str, Any]:
+        """
+        rl-zoo3's, converted by :meth:`hyperparams_converter`.
+
+        :param storage: the Optuna storage (``--storage``: an RDB URL, or a journal file ``*.log``)
+        :param study_name: the study
+        :param trial_id: the trial's number (None: the best trial)
+        :param convert: convert the raw parameters into hyperparameters
+        :return: the trial's parameters
+        """
+        params = super().load_trial(storage, study_name, trial_id, convert=False)
+        return self.hyperparams_converter()(params) if convert else params
+
+    def _preprocess_action_noise(
+        self, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any], env: VecEnv
+    ) -> dict[str, Any]:
+        """
+        rl-zoo3's, and ``noise_type: precision-ou`` (:func:`make_precision_noise`).
+
+        :param hyperparams: the processed hyperparameters (modified in place)
+        :param saved_hyperparams: those saved in ``config.yml``
+        :param env: the training env (for the action space)
+        :return: ``hyperparams`` with ``action_noise``
+        """
+        noise_type = hyperparams.get("noise_type")
+        if not (isinstance(noise_type, str) and noise_type.strip() == PRECISION_OU):
+            return super()._preprocess_action_noise(hyperparams, saved_hyperparams, env)
+        noise = make_precision_noise(hyperparams, env.action_space)
+        self.n_actions = noise.action_dim
+        hyperparams["action_noise"] = noise
+        if self.verbose > 0:
+            print(f"Applying {PRECISION_OU} noise: {noise}")
+        return hyperparams
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # rl-zoo3's steps, with this class's algorithm table
+    def setup_experiment(self) -> tuple[BaseAlgorithm, dict[str, Any]] | None:
+        """
+        rl-zoo3's (2.9.2): read and process the hyperparameters, create the log folder, callbacks and env, and the
+        model (from :attr:`algo_class`; loaded with ``-i``), or None for ``--optimize``.
+
+        :return: the model and the hyperparameters saved in ``config.yml``, or None
+        """
+        unprocessed_hyperparams, saved_hyperparams = self.read_hyperparameters()
+        hyperparams, self.env_wrapper, self.callbacks, self.vec_env_wrapper = self._preprocess_hyperparams(
+            unprocessed_hyperparams
+        )
+        if self.env_kwargs:
+            print(f"env_kwargs={self.env_kwargs}")
+        if self.eval_env_kwargs:
+            print(f"eval_env_kwargs={self.eval_env_kwargs}")
+
+        self.create_log_folder()
+        self.create_callbacks()
+        # one env while optimising (each trial makes its own), as rl-zoo3 does
+        n_envs = 1 if self.algo == "ars" or self.optimize_hyperparameters else self.n_envs
+        env = self.create_envs(n_envs, no_log=False)
+        self._hyperparams = self._preprocess_action_noise(hyperparams, saved_hyperparams, env)
+
+        if self.continue_training:
+            model = self._load_pretrained_agent(self._hyperparams, env)
+        elif self.optimize_hyperparameters:
+            env.close()
+            return None
+        else:
+            model = self.algo_class(
+                env=env,
+                tensorboard_log=self.tensorboard_log,
+                seed=self.seed,
+                verbose=self.verbose,
+                device=self.device,
+                **self._hyperparams,
+            )
+        self._save_config(saved_hyperparams)
+        return model, saved_hyperparams
+
+    def _load_pretrained_agent(self, hyperparams: dict[str, Any], env: VecEnv) -> BaseAlgorithm:
+        """
+        rl-zoo3's (``-i``): load the trained agent with :attr:`algo_class`, and its replay buffer when saved beside it.
+
+        :param hyperparams: the processed hyperparameters (``policy`` and ``policy_kwargs`` are removed: a loaded
+            policy keeps its own)
+        :param env: the training env
+        :return: the model
+        """
+        print("Loading pretrained agent")
+        del hyperparams["policy"]
+        hyperparams.pop("policy_kwargs", None)
+        model = self.algo_class.load(
+            self.trained_agent,
+            env=env,
+            seed=self.seed,
+            tensorboard_log=self.tensorboard_log,
+            verbose=self.verbose,
+            device=self.device,
+            **hyperparams,
+        )
+        replay_buffer_path = os.path.join(os.path.dirname(self.trained_agent), "replay_buffer.pkl")
+        if os.path.exists(replay_buffer_path):
+            print("Loading replay buffer")
+            if not hasattr(model, "load_replay_buffer"):
+                raise ValueError(f"{type(model).__name__} has no replay buffer to load {replay_buffer_path} into")
+            model.load_replay_buffer(replay_buffer_path, truncate_last_traj=self.truncate_last_trajectory)
+        return model
+
+    # -----------------------------------------------------------------------------------------------------------------
+    # Optuna
+    def trial_hyperparameters(self, trial: optuna.Trial) -> tuple[dict[str, Any], dict[str, Any], list[BaseCallback]]:
+        """
+        One trial's model arguments and callbacks, from the trial and the file's processed hyperparameters only
+        (nothing is written to the manager: trials run in threads on it).
+
+        :param trial: the Optuna trial
+        :return: the constructor arguments (the file's with the sampled ones), the sampled ones alone (for messages),
+            and the file's callbacks built with the trial's knobs (:data:`CALLBACK_KNOBS`)
+        """
+        kwargs = dict(self._hyperparams)
+        n_envs = 1 if self.algo == "ars" else self.n_envs
+        additional_args = {
+            "using_her_replay_buffer": kwargs.get("replay_buffer_class") == HerReplayBuffer,
+            "her_kwargs": kwargs.get("replay_buffer_kwargs", {}),
+        }
+        knobs = sample_callback_knobs(trial, self.specified_callbacks)
+        sampled = self.hyperparams_sampler()(trial, self.n_actions, n_envs, additional_args)
+        kwargs.update(sampled)
+        buffer_kwargs = trial_replay_buffer_kwargs(self._hyperparams, knobs)
+        if buffer_kwargs is not None:
+            kwargs["replay_buffer_kwargs"] = buffer_kwargs
+        if isinstance(kwargs.get("action_noise"), ActionNoise) and "action_noise" not in sampled:
+            kwargs["action_noise"] = copy.deepcopy(kwargs["action_noise"])  # the file's noise has state (OU): one per model
+        callbacks = zoo_utils.get_callback_list({"callback": with_callback_knobs(self.specified_callbacks, knobs)})
+        return kwargs, sampled, callbacks
+
+    def objective(self, trial: optuna.Trial) -> float:
+        """
+        rl-zoo3's (2.9.2) Optuna objective: train the trial's model (:meth:`trial_hyperparameters`) with rl-zoo3's
+        ``TrialEvalCallback`` beside the file's callbacks; a model that fails with an ``AssertionError`` or a
+        ``ValueError`` (NaNs from a bad draw) is pruned.
+
+        :param trial: the Optuna trial
+        :return: the last mean evaluation reward
+        """
+        kwargs, sampled, callbacks = self.trial_hyperparameters(trial)
+        n_envs = 1 if self.algo == "ars" else self.n_envs
+        env = self.create_envs(n_envs, no_log=True)
+        # quiet trials keep stdout to their results; rl-zoo3's debug mode (verbose >= 2) shows them
+        trial_verbosity = self.verbose if self.verbose >= 2 else 0
+        model = self.algo_class(
+            env=env, tensorboard_log=None, seed=None, verbose=trial_verbosity, device=self.device, **kwargs
+        )  # trials are not seeded (rl-zoo3)
+        eval_env = self.create_envs(n_envs=self.n_eval_envs, eval_env=True)
+        eval_freq = max(int(self.n_timesteps / self.n_evaluations) // self.n_envs, 1)
+        path = None
+        if self.optimization_log_path is not None:
+            path = os.path.join(self.optimization_log_path, f"trial_{trial.number!s}")
+        eval_callback = TrialEvalCallback(
+            eval_env,
+            trial,
+            best_model_save_path=path,
+            log_path=path,
+            n_eval_episodes=self.n_eval_episodes,
+            eval_freq=eval_freq,
+            deterministic=self.deterministic_eval,
+        )
+        callbacks.append(eval_callback)
+        learn_kwargs: dict[str, Any] = {}
+        if self.algo == "ars" and self.n_envs > 1:
+            from sb3_contrib.common.vec_env import AsyncEval
+
+            learn_kwargs["async_eval"] = AsyncEval(
+                [lambda: self.create_envs(n_envs=1, no_log=True) for _ in range(self.n_envs)], model.policy
+            )
+        try:
+            model.learn(self.n_timesteps, callback=callbacks, **learn_kwargs)
+        except (AssertionError, ValueError) as error:
+            print(error)
+            print("============")
+            print("Sampled hyperparams:")
+            pprint(sampled)
+            raise optuna.exceptions.TrialPruned() from error
+        finally:
+            if model.env is not None:
+                model.env.close()
+            eval_env.close()
+        if eval_callback.is_pruned:
+            raise optuna.exceptions.TrialPruned()
+        return eval_callback.last_mean_reward
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# rl-zoo3's scripts with NAFExperimentManager (the entry points train, enjoy and record_video)
+
+
+def rl_zoo3_function(module: str, function: str, **names: Any) -> Callable[..., Any]:
+    """
+    A function of one of rl-zoo3's script modules, run from a private copy of the module whose global ``names`` are
+    bound to other objects.
+
+    rl-zoo3's ``train()`` builds its ``ExperimentManager`` and checks ``--algo`` against ``ALGOS`` through global
+    names of ``rl_zoo3.train``, and ``enjoy()`` loads ``ALGOS[algo]`` through ``rl_zoo3.enjoy``'s, with no argument
+    to pass others. The module's source is run again into a new module object (importlib's recipe for importing a
+    source file; the copy is not put in ``sys.modules``), whose functions then read the copy's globals: rl-zoo3's own
+    modules, and everyone else who uses them, are untouched. The names are module globals of rl-zoo3's scripts, not
+    an API: a missing one is an error (``rl_zoo3.train``: ``ExperimentManager``, ``ALGOS``; ``rl_zoo3.enjoy``:
+    ``ALGOS``, in rl-zoo3 2.9.2).
+
+    :param module: the module (``"rl_zoo3.train"``)
+    :param function: the function (``"train"``)
+    :param names: global names of the module and their values in the copy
+    :return: the copy's function
+    :raise ImportError: if the module cannot be found, or it has not the names (an rl-zoo3 other than the one tested)
+    """
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot find {module!r}: pip install 'sb3_naf[zoo]'")
+    copy_of_module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(copy_of_module)
+    missing = sorted({*names, function} - set(vars(copy_of_module)))
+    if missing:
+        raise ImportError(
+            f"{module} of rl-zoo3 {rl_zoo3.__version__} has no {missing}: sb3_naf's entry points run rl-zoo3's scripts "
+            f"with their own algorithm table and experiment manager and were written for rl-zoo3 {TESTED_RL_ZOO3}"
+        )
+    vars(copy_of_module).update(names)
+    return getattr(copy_of_module, function)
+
+
+@contextlib.contextmanager
+def rl_zoo3_algorithms_added(extra: Mapping[str, type[BaseAlgorithm]] = ALGORITHMS) -> Iterator[None]:
+    """
+    ``extra`` in rl-zoo3's own table ``rl_zoo3.utils.ALGOS`` for the length of the block (names it has already are
+    kept as they are), removed after.
+
+    Only for rl-zoo3's ``record_video``: a script whose module-level code imports ``ALGOS`` by name and then parses
+    ``--algo`` and loads the model, so that no copy of it can be given another table (:func:`rl_zoo3_function` is for
+    train and enjoy). Not thread-safe against another user of ``ALGOS`` in the same process during the block.
+
+    :param extra: algorithm name -> class
+    """
+    table = zoo_utils.ALGOS
+    added = {name: cls for name, cls in extra.items() if name not in table}
+    table.update(added)
+    try:
+        yield
+    finally:
+        for name, cls in added.items():
+            if table.get(name) is cls:
+                del table[name]
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -764,14 +1063,15 @@ class ZooExperiment:
     :param n_timesteps: the file's ``n_timesteps`` (or the one given)
     :param callbacks: the file's ``callback:`` entries, built; pass them to ``model.learn``
     :param hyperparams: the file's entry (with ``-params``-style overrides) as rl-zoo3 saves it in ``config.yml``
-    :param manager: the ``ExperimentManager`` that parsed it (its ``create_envs`` builds more envs like the model's)
+    :param manager: the :class:`NAFExperimentManager` that parsed it (its ``create_envs`` builds more envs like the
+        model's)
     """
 
     model: BaseAlgorithm
     n_timesteps: int
     callbacks: list[BaseCallback]
     hyperparams: dict[str, Any]
-    manager: ExperimentManager
+    manager: NAFExperimentManager
 
     def make_eval_env(self, seed: int | None = None) -> VecEnv:
         """
@@ -812,11 +1112,11 @@ def build_experiment(
 ) -> ZooExperiment:
     """
     The model ``python -m sb3_naf.train --algo <algo> --env <env_id> --seed <seed> -conf <config> -params ...`` would
-    train, built by rl-zoo3's ``ExperimentManager`` (its hyperparameter reading, schedules, ``normalize``,
+    train, built by :class:`NAFExperimentManager` (rl-zoo3's hyperparameter reading, schedules, ``normalize``,
     ``n_envs``, ``env_wrapper``, ``frame_stack``, ``callback``, action noise, with sb3_naf's keys and checks), without
-    rl-zoo3's log folder, evaluation callback or saved files.
+    rl-zoo3's log folder, evaluation callback or saved files. rl-zoo3's own tables and classes are left as they are.
 
-    :param algo: an rl-zoo3 algorithm name (``naf``, ``td3``, ...)
+    :param algo: an algorithm name (``naf``, ``td3``, ...: :func:`algorithms`)
     :param env_id: the env, an entry of the file
     :param seed: the model's and the training envs' seed, as ``--seed``
     :param config: the hyperparameter file (``-conf``; None: the packaged ``naf.yml`` for NAF, rl-zoo3's own file
@@ -830,10 +1130,10 @@ def build_experiment(
     :param device: the model's device
     :return: the model with its callbacks, budget and evaluation env factory
     """
-    register()
+    algo_class = algorithm_class(algo)
     if config is None and algo == ALGO_NAME:
         config = default_config_path()
-    manager = ExperimentManager(
+    manager = NAFExperimentManager(
         argparse.Namespace(),
         algo,
         env_id,
@@ -853,7 +1153,7 @@ def build_experiment(
         env = manager.create_envs(manager.n_envs, no_log=True)
         parsed = manager._preprocess_action_noise(parsed, saved, env)
     parsed.update(overrides or {})
-    model = zoo_utils.ALGOS[algo](env=env, seed=seed, verbose=verbose, device=device, **parsed)
+    model = algo_class(env=env, seed=seed, verbose=verbose, device=device, **parsed)
     return ZooExperiment(model, int(manager.n_timesteps), list(manager.callbacks), dict(saved), manager)
 
 

@@ -17,7 +17,7 @@ from typing import Any
 import gymnasium as gym
 import pytest
 import yaml
-from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 from sb3_naf import NAF, PrecisionOUNoise, zoo
@@ -31,11 +31,6 @@ PACKAGED = yaml.safe_load(Path(zoo.default_config_path()).read_text())
 
 #: what every tiny run passes: one thread (the machine is shared), no evaluation env
 QUIET = ["--seed", "0", "--num-threads", "1", "--eval-freq", "-1"]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def registered() -> None:
-    zoo.register()
 
 
 def write_config(tmp_path: Path, text: str, name: str = "config.yml") -> str:
@@ -81,18 +76,7 @@ def test_help_lists_naf(main: Any, capsys: pytest.CaptureFixture[str]) -> None:
     assert "ppo_lstm,naf}" in out
     assert out.startswith(f"usage: python -m {main.__module__}")
     assert sys.argv == before  # restored
-
-
-def test_register_is_idempotent() -> None:
-    zoo.register()
-    zoo.register()
-    for name in ("read_hyperparameters", "_preprocess_hyperparams", "_preprocess_action_noise"):
-        method = ExperimentManager.__dict__[name]
-        assert getattr(method, "_sb3_naf_hook", False)
-        assert not getattr(method.__wrapped__, "_sb3_naf_hook", False)  # wrapped once
-    from rl_zoo3.utils import ALGOS
-
-    assert ALGOS["naf"] is NAF
+    assert "naf" not in ALGOS  # rl-zoo3's own table (tests/test_zoo_isolation.py checks the rest)
 
 
 @pytest.mark.parametrize(
@@ -148,7 +132,6 @@ def test_python_m_train_pendulum_then_enjoy(tmp_path: Path, capsys: pytest.Captu
 def cartpole_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An sb3_naf/ domain trained for one episode (200 steps) with the packaged config."""
     log_folder = tmp_path_factory.mktemp("zoo_cartpole")
-    zoo.register()
     train(["--algo", "naf", "--env", "sb3_naf/CartpoleSwingup-v0", "-n", "200", "-f", str(log_folder), *QUIET])
     return log_folder
 
@@ -167,6 +150,18 @@ def test_sb3_naf_domain_train_and_enjoy(cartpole_run: Path, capsys: pytest.Captu
     out = capsys.readouterr().out
     assert f"Loading {files['model']}" in out
     assert "Episode Length 200" in out  # the loaded agent ran a whole episode
+
+
+def test_continue_training_a_trained_agent(cartpole_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``-i <model.zip>``: NAFExperimentManager loads the trained NAF (rl-zoo3's own manager knows no ``naf``)."""
+    env_id = "sb3_naf/CartpoleSwingup-v0"
+    trained = saved_files(cartpole_run, env_id)["model"]
+    capsys.readouterr()
+    train(["--algo", "naf", "--env", env_id, "-i", str(trained), "-n", "20", "-f", str(tmp_path), *QUIET])
+    assert "Loading pretrained agent" in capsys.readouterr().out
+    model = NAF.load(saved_files(tmp_path, env_id)["model"])
+    assert model.num_timesteps == 20
+    assert model.policy_kwargs == NAF.load(trained).policy_kwargs  # the loaded policy, not the file's
 
 
 def test_record_video(cartpole_run: Path) -> None:
@@ -252,9 +247,11 @@ def test_imagination_schedule_and_rollouts(tmp_path: Path) -> None:
     train(["--algo", "naf", "--env", env_id, "-conf", config, "-f", str(tmp_path), "--save-replay-buffer", *QUIET])
     files = saved_files(tmp_path, env_id)
     model = NAF.load(files["model"])
-    assert model.gradient_steps == 3  # I * (1 + l)
+    assert model.gradient_steps == 1  # I: the schedule adds the I * l imagined updates while the callback runs
     assert model.replay_buffer_class is ImaginationReplayBuffer
-    assert model.replay_buffer_kwargs["imagined_per_real"] == 2
+    schedule = model.replay_buffer_kwargs["schedule"]  # saved with the model, the counts of the run
+    assert schedule.imagined_per_real == 2
+    assert 0 < schedule.n_imagined_minibatches <= 2 * schedule.n_real_minibatches  # l = 2 imagined per real one
     assert yaml.load(files["config"].read_text(), Loader=yaml.UnsafeLoader)["imagination_schedule"] == [1, 2]
     with open(files["buffer"], "rb") as file:
         buffer = pickle.load(file)
@@ -273,29 +270,32 @@ def test_dotted_replay_buffer_class_and_imagination_mapping() -> None:
     schedule = zoo.expand_hyperparameters(
         {"imagination_schedule": {"updates_per_step": 2, "rollout_length": 3, "imagined_buffer_size": 500, "tau": 0.004}}
     )
-    assert schedule["gradient_steps"] == 8 and schedule["tau"] == pytest.approx(0.001)
+    assert schedule["gradient_steps"] == 2 and schedule["tau"] == 0.004  # I; tau spread over each step's 1 + l updates
     assert schedule["replay_buffer_kwargs"]["imagined_buffer_size"] == 500
+    assert schedule["replay_buffer_kwargs"]["schedule"].imagined_per_real == 3
+    assert schedule["replay_buffer_kwargs"]["schedule"].spread_tau
     assert "imagination_schedule" not in schedule
     assert zoo.expand_hyperparameters({"imagination_schedule": None, "gradient_steps": 1}) == {"gradient_steps": 1}
 
 
 def test_imagination_schedule_of_params_replaces_the_files_gradient_steps(tmp_path: Path) -> None:
-    """-params "imagination_schedule:[1, 2]" on the packaged file (gradient_steps: 1): the schedule wins."""
+    """-params "imagination_schedule:[2, 3]" on the packaged file (gradient_steps: 1): the schedule wins."""
     args = argparse.Namespace()
-    manager = ExperimentManager(
+    manager = zoo.NAFExperimentManager(
         args,
         "naf",
         "Pendulum-v1",
         str(tmp_path),
         eval_freq=-1,
-        hyperparams={"imagination_schedule": [1, 2]},
+        hyperparams={"imagination_schedule": [2, 3]},
         config=zoo.default_config_path(),
         verbose=0,
     )
     hyperparams, saved = manager.read_hyperparameters()
-    assert "gradient_steps" not in saved and saved["imagination_schedule"] == [1, 2]
+    assert "gradient_steps" not in saved and saved["imagination_schedule"] == [2, 3]
     processed, *_ = manager._preprocess_hyperparams(hyperparams)
-    assert processed["gradient_steps"] == 3 and processed["replay_buffer_class"] is ImaginationReplayBuffer
+    assert processed["gradient_steps"] == 2 and processed["replay_buffer_class"] is ImaginationReplayBuffer
+    assert processed["replay_buffer_kwargs"]["schedule"].imagined_per_real == 3
 
 
 # --- the packaged file ----------------------------------------------------------------------------------------------
@@ -305,7 +305,7 @@ def test_imagination_schedule_of_params_replaces_the_files_gradient_steps(tmp_pa
 def test_packaged_config_builds_model(env_id: str, tmp_path: Path) -> None:
     """Every entry of zoo_configs/naf.yml goes through rl-zoo3's hyperparameter path to a NAF model."""
     entry = PACKAGED[env_id]
-    manager = ExperimentManager(
+    manager = zoo.NAFExperimentManager(
         argparse.Namespace(), "naf", env_id, str(tmp_path), eval_freq=-1, config=zoo.default_config_path(), verbose=0
     )
     result = manager.setup_experiment()
@@ -502,7 +502,7 @@ def test_optimize_samples_the_model_based_knobs(tmp_path: Path, monkeypatch: pyt
         seen.append(
             {
                 "gradient_steps": self.gradient_steps,
-                "imagined_per_real": self.replay_buffer_kwargs.get("imagined_per_real"),
+                "imagined_per_real": self.replay_buffer_kwargs["schedule"].imagined_per_real,
                 "mpc_fraction": found["MPCEpisodeCallback"].mpc_fraction,
                 "rollout_length": found["ImaginationRolloutCallback"].rollout_length,
                 "n_rollouts": found["ImaginationRolloutCallback"].n_rollouts,
@@ -527,14 +527,14 @@ def test_optimize_samples_the_model_based_knobs(tmp_path: Path, monkeypatch: pyt
         length = p["ImaginationRolloutCallback.rollout_length"]
         assert got["mpc_fraction"] == p["MPCEpisodeCallback.mpc_fraction"]
         assert (got["rollout_length"], got["n_rollouts"]) == (length, p["ImaginationRolloutCallback.n_rollouts"])
-        assert got["gradient_steps"] == p["gradient_steps"] * (1 + length) and got["imagined_per_real"] == length
+        assert got["gradient_steps"] == p["gradient_steps"] and got["imagined_per_real"] == length  # I and l
     # --trial-id 1: the knobs go back into the callbacks, I and l into the schedule (config.yml: what was trained)
     seen.clear()
     train([*common, "-n", "100", "--trial-id", "1", "--eval-freq", "-1", "-f", str(tmp_path / "train")])
     p = study.trials[1].params
     length = p["ImaginationRolloutCallback.rollout_length"]
     assert seen[0]["mpc_fraction"] == p["MPCEpisodeCallback.mpc_fraction"] and seen[0]["rollout_length"] == length
-    assert seen[0]["gradient_steps"] == p["gradient_steps"] * (1 + length)
+    assert seen[0]["gradient_steps"] == p["gradient_steps"] and seen[0]["imagined_per_real"] == length
     saved = yaml.load(saved_files(tmp_path / "train", env_id)["config"].read_text(), Loader=yaml.UnsafeLoader)
     saved = dict(saved)
     assert saved["imagination_schedule"] == {"updates_per_step": p["gradient_steps"], "rollout_length": length}

@@ -101,20 +101,28 @@ def test_train_freq_per_episode(tmp_path: Path) -> None:
     assert model.num_timesteps == 120 and model._n_updates == 90
 
 
-def test_same_model_as_rl_zoo3_setup_experiment(tmp_path: Path) -> None:
-    """What rl-zoo3's train builds from the packaged file (same seed): the same parameters and noise."""
-    zoo.register()
+@pytest.mark.parametrize(
+    "algo, manager_class",
+    [("naf", zoo.NAFExperimentManager), ("td3", zoo.NAFExperimentManager), ("td3", ExperimentManager)],
+    ids=["naf", "td3", "td3-rl-zoo3"],
+)
+def test_same_model_as_rl_zoo3_setup_experiment(tmp_path: Path, algo: str, manager_class: type) -> None:
+    """
+    What the train script builds from the packaged file (same seed): the same parameters and noise. For TD3 also
+    rl-zoo3's own ExperimentManager, which NAFExperimentManager.setup_experiment follows step for step.
+    """
     th.manual_seed(123)  # the model seeds itself: whatever state the RNGs are in before does not matter
-    ours = zoo.build_experiment("naf", "sb3_naf/Peg-v0", seed=4).model
-    manager = ExperimentManager(
+    config = str(Path(zoo.default_config_path()).with_name(f"{algo}.yml"))
+    ours = zoo.build_experiment(algo, "sb3_naf/Peg-v0", seed=4, config=config).model
+    manager = manager_class(
         argparse.Namespace(),
-        "naf",
+        algo,
         "sb3_naf/Peg-v0",
         str(tmp_path),
         eval_freq=-1,
         seed=4,
         verbose=0,
-        config=zoo.default_config_path(),
+        config=config,
     )
     result = manager.setup_experiment()
     assert result is not None
@@ -129,9 +137,10 @@ def test_same_model_as_rl_zoo3_setup_experiment(tmp_path: Path) -> None:
 def test_overrides_are_python_objects_after_parsing(tmp_path: Path) -> None:
     from sb3_naf.common.buffers import ImaginationReplayBuffer, paper_schedule
 
-    experiment = zoo.build_experiment("naf", "Pendulum-v1", overrides=paper_schedule(1, 4))
+    experiment = zoo.build_experiment("naf", "Pendulum-v1", overrides=paper_schedule(2, 4))
     assert experiment.model.replay_buffer_class is ImaginationReplayBuffer
-    assert experiment.model.gradient_steps == 5  # 1 real + 4 imagined per env step, replacing the file's 1
+    assert experiment.model.gradient_steps == 2  # I, replacing the file's 1
+    assert experiment.model.replay_buffer_kwargs["schedule"].imagined_per_real == 4
 
 
 def test_bad_entry_names_key_and_file(tmp_path: Path) -> None:
