@@ -69,10 +69,12 @@ def test_model_error_is_zero_for_the_simulator_and_not_for_a_biased_model(bias: 
     model = SimulatorAsLearned(bias)
     rollouts = model.imagine(starts, policy, 6)
     errors = rollout_errors(rollouts, truth, starts, np.ones(4), model)
-    assert errors.count[0] == 5 and np.all(np.isnan(errors.disagreement))
+    assert errors.n_compared[0] == 5 and np.all(np.isnan(errors.disagreement))
     if bias == 0.0:
-        np.testing.assert_allclose(errors.observation[errors.count > 0], 0.0, atol=1e-8)  # restored from obs: warm-start only
-        np.testing.assert_allclose(errors.reward[errors.count > 0], 0.0, atol=1e-8)
+        np.testing.assert_allclose(
+            errors.observation[errors.n_compared > 0], 0.0, atol=1e-8
+        )  # restored from obs: warm-start only
+        np.testing.assert_allclose(errors.reward[errors.n_compared > 0], 0.0, atol=1e-8)
     else:
         assert errors.observation[0] == pytest.approx(bias, rel=1e-6)  # one step: just the bias
         assert errors.observation[5] > errors.observation[0]  # then the drift compounds
@@ -101,7 +103,7 @@ def test_the_callback_logs_model_errors_disagreement_and_targets() -> None:
     model.learn(120, callback=callback)
     assert len(callback.model_errors) == callback.n_batches > 0
     last = callback.model_errors[-1]
-    assert np.all(last["observation"][last["count"] > 0] > 0) and np.all(last["disagreement"][last["count"] > 0] > 0)
+    assert np.all(last["observation"][last["n_compared"] > 0] > 0) and np.all(last["disagreement"][last["n_compared"] > 0] > 0)
     assert callback.target_stats and all(np.isfinite(list(entry.values())).all() for entry in callback.target_stats)
     logged = model.logger.name_to_value
     assert "imagination/target_q_imagined" in logged or callback.target_stats  # dumped values are cleared

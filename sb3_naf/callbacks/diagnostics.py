@@ -22,7 +22,7 @@ class RolloutErrors(NamedTuple):
     #: (l,) mean |imagined reward - true reward|
     reward: np.ndarray
     #: (l,) rollouts compared at each step (both still running)
-    count: np.ndarray
+    n_compared: np.ndarray
     #: (l,) mean over rollouts of the ensemble members' disagreement (NaN for a model without members)
     disagreement: np.ndarray
 
@@ -70,7 +70,7 @@ def rollout_errors(
     obs_error = np.full(length, np.nan)
     reward_error = np.full(length, np.nan)
     disagreement = np.full(length, np.nan)
-    count = both.sum(axis=0)
+    n_compared = both.sum(axis=0)
     member_spread = getattr(learned_model, "disagreement", None)
     for k in range(length):
         rows = both[:, k]
@@ -83,7 +83,7 @@ def rollout_errors(
             spread = member_spread(obs_k, imagined.actions[rows, k])
             if spread is not None:
                 disagreement[k] = float(np.mean(spread))
-    return RolloutErrors(obs_error, reward_error, count, disagreement)
+    return RolloutErrors(obs_error, reward_error, n_compared, disagreement)
 
 
 @th.no_grad()

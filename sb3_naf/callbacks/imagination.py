@@ -164,7 +164,7 @@ class ImaginationRolloutCallback(BaseCallback):
         #: imagined steps dropped by the disagreement cut-off
         self.n_cut_by_disagreement = 0
         self.target_freq = int(target_freq)
-        #: one entry per diagnosed batch: ``{"num_timesteps", "observation", "reward", "count", "disagreement"}``
+        #: one entry per diagnosed batch: ``{"num_timesteps", "observation", "reward", "n_compared", "disagreement"}``
         #: (arrays over rollout steps k = 1..l)
         self.model_errors: list[dict[str, Any]] = []
         #: one entry per target check: ``{"num_timesteps", "real_mean", "imagined_mean", "real_absmax", "imagined_absmax"}``

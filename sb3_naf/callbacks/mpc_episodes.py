@@ -496,7 +496,8 @@ class MPCEpisodeCallback(BaseCallback):
         folder = os.path.dirname(path)
         if folder:
             os.makedirs(folder, exist_ok=True)
-        np.savez(path + ".npz", **{key: np.asarray(value) for key, value in self._state_dict().items()})
+        arrays: dict[str, Any] = {key: np.asarray(value) for key, value in self._state_dict().items()}
+        np.savez(path + ".npz", **arrays)
 
     def load(self, path: str) -> "MPCEpisodeCallback":
         """

@@ -382,7 +382,6 @@ class EnsembleModel(BufferFittedModel):
         #: whether the seed came from the user (the constructor); an unseeded model may be seeded by the algorithm
         self.user_seeded = seed is not None
         init_seed, _ = np.random.SeedSequence(seed).generate_state(2, dtype=np.uint32)
-        self.network: GaussianEnsembleNetwork | None = None
         self.seed(seed)
 
         self.in_dim = self.state_dim + self.action_dim
