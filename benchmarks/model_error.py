@@ -68,10 +68,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     def record(algo: Any, n_samples: int) -> None:
         mean, std = evaluate(algo, eval_env, args.eval_episodes)
-        evaluations.append({"samples": n_samples, "eval_mean": float(mean), "eval_std": float(std)})
+        # the greedy action on the last 1000 real observations: the share of entries at the bounds (mu saturated)
+        buffer = algo.replay_buffer
+        recent = buffer.observations[max(0, buffer.size() - 1000) : buffer.size(), 0]
+        greedy = algo.policy.scale_action(algo.predict(recent, deterministic=True)[0])
+        saturation = float(np.mean(np.abs(greedy) > 0.99))
+        evaluations.append(
+            {"samples": n_samples, "eval_mean": float(mean), "eval_std": float(std), "mu_saturation": saturation}
+        )
         last = imagination.model_errors[-1] if imagination.model_errors else None
         error = f", model error k=1 {last['observation'][0]:.3f} k={length} {last['observation'][-1]:.3f}" if last else ""
-        print(f"{args.env} {args.model} seed {args.seed} @ {n_samples}: return {mean:.2f}{error}", flush=True)
+        print(
+            f"{args.env} {args.model} seed {args.seed} @ {n_samples}: return {mean:.2f}, mu at bounds {saturation:.2f}{error}"
+        )
 
     callbacks.append(budget_evaluation(lambda algo: algo.num_timesteps, args.samples, args.eval_every, record))
     model.learn(args.samples, callback=callbacks)
