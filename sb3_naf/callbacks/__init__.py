@@ -4,6 +4,7 @@ data."""
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
 from sb3_naf.callbacks.learned_models import LearnedILQGCallback, TimeIndexedController
 from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback, default_mpc_factory
+from sb3_naf.callbacks.recipes import mbpo, mbpo_rollout_length
 
 __all__ = [
     "ImaginationRolloutCallback",
@@ -11,4 +12,6 @@ __all__ = [
     "MPCEpisodeCallback",
     "TimeIndexedController",
     "default_mpc_factory",
+    "mbpo",
+    "mbpo_rollout_length",
 ]

@@ -1,0 +1,41 @@
+"""MBPO's recipe as one call: its schedule, its ensemble, its rollout-length schedule."""
+
+import pytest
+from stable_baselines3 import SAC
+
+from sb3_naf import NAF
+from sb3_naf.callbacks import mbpo, mbpo_rollout_length
+from sb3_naf.dynamics import EnsembleModel
+
+
+def test_mbpo_rollout_length_grows_linearly_between_its_epochs() -> None:
+    length = mbpo_rollout_length(20, 100, 1, 15)
+    assert [length(t) for t in (0, 20_000, 60_000, 100_000, 500_000)] == [1, 1, 8, 15, 15]
+    with pytest.raises(ValueError):
+        mbpo_rollout_length(first_length=0)
+
+
+@pytest.mark.parametrize("algorithm", [SAC, NAF])
+def test_mbpo_builds_the_recipe_and_trains_on_mixed_minibatches(algorithm) -> None:
+    model, callback = mbpo(
+        "InvertedPendulum-v5",
+        algorithm=algorithm,
+        rollout_length=2,
+        n_rollouts=8,
+        gradient_steps=2,
+        model_train_freq=50,
+        learning_starts=40,
+        ensemble_kwargs={"n_members": 3, "n_elites": 2, "hidden_sizes": (16,)},
+        seed=0,
+        batch_size=20,
+        policy_kwargs={"net_arch": [16]},
+    )
+    assert model.gradient_steps == 2 and model.replay_buffer.schedule.real_ratio == 0.05
+    assert isinstance(callback.dynamics, EnsembleModel) and callback.dynamics.n_members == 3
+    model.learn(100, callback=callback)
+    schedule = model.replay_buffer.schedule
+    assert callback.n_model_fits >= 1 and schedule.n_imagined_sampled > 0
+    # every minibatch: round(0.05 * 20) = 1 real row and 19 imagined ones, once imagined rows exist (all real before)
+    mixed, remainder = divmod(schedule.n_imagined_sampled, 19)
+    assert remainder == 0 and schedule.n_imagined_minibatches == 0
+    assert schedule.n_real_sampled == mixed * 1 + schedule.n_real_minibatches * 20
