@@ -173,3 +173,27 @@ def test_max_disagreement_cuts_rollouts_where_the_model_is_unsure() -> None:
         NAF("MlpPolicy", ENV, **small()).learn(
             10, callback=ImaginationRolloutCallback(SimulatorAsLearned(), max_disagreement=1.0)
         )
+
+
+def test_max_validation_error_pauses_rollouts_after_a_bad_refit() -> None:
+    """A refit whose one-step predictions miss the recent real transitions pauses imagination until the next refit:
+    an ensemble fitted for one epoch is far off (paused), one fitted to convergence is not."""
+    errors = {}
+    for epochs, bound in ((1, 0.05), (200, 10.0)):
+        ensemble = EnsembleModel.from_env(gym.make(ENV), n_members=2, n_elites=2, hidden_sizes=(32,), device="cpu")
+        callback = ImaginationRolloutCallback(
+            ensemble, rollout_length=2, n_rollouts=4, rollout_freq=5, model_train_freq=1000,
+            model_train_kwargs={"max_epochs": epochs}, max_validation_error=bound, model_error_freq=None,
+        )  # fmt: skip
+        model = NAF("MlpPolicy", ENV, seed=0, **small())
+        model.learn(80, callback=callback)
+        errors[epochs] = callback.validation_error
+        if bound < 1.0:
+            assert callback.n_paused_batches > 0 and callback.n_rollouts_done == 0
+        else:
+            assert callback.n_paused_batches == 0 and callback.n_rollouts_done > 0
+    assert errors[200] < errors[1]
+    with pytest.raises(ValueError, match="max_validation_error"):  # a model the callback does not refit
+        NAF("MlpPolicy", ENV, **small()).learn(
+            10, callback=ImaginationRolloutCallback(SimulatorAsLearned(), max_validation_error=1.0)
+        )

@@ -103,6 +103,12 @@ class ImaginationRolloutCallback(BaseCallback):
     :param max_disagreement: for a model with a :meth:`~sb3_naf.dynamics.LearnedDynamicsModel.disagreement` (the
         ensemble): a rollout is cut off before its first step whose disagreement exceeds this (the rollout ends there
         as a truncation; logged ``imagination/cut_by_disagreement``); None: rollouts run their length
+    :param max_validation_error: a :class:`~sb3_naf.dynamics.BufferFittedModel` is checked after each refit on the
+        last ``validation_size`` real transitions: the RMS error of its mean one-step prediction, in units of the real
+        observations' std (``imagination/validation_error``; no simulator needed). While it exceeds this bound, no
+        rollouts are made until the next refit (``imagination/paused_batches``): one bad refit of the ensemble made
+        NAF's value targets diverge on Reacher-v5 (benchmarks/results/model_error_ensemble_Reacher-v5.md). None: no check
+    :param validation_size: real transitions of that check
     :param model_error_freq: diagnostics of a learned model on a MuJoCo env (in-process envs): every this many rollout
         batches, the batch's starts and actions are also stepped on the true simulator, and the error per rollout step
         k is logged (``imagination/model_error_k<k>``: RMS of (imagined - true) next observation over rollouts and
@@ -128,6 +134,8 @@ class ImaginationRolloutCallback(BaseCallback):
         model_train_freq: int = 1000,
         model_train_kwargs: dict[str, Any] | None = None,
         max_disagreement: float | None = None,
+        max_validation_error: float | None = None,
+        validation_size: int = 1000,
         model_error_freq: int | None = 10,
         target_freq: int = 1000,
         seed: int | None = None,
@@ -161,6 +169,15 @@ class ImaginationRolloutCallback(BaseCallback):
         if max_disagreement is not None and max_disagreement <= 0:
             raise ValueError(f"max_disagreement must be > 0 or None, got {max_disagreement}")
         self.max_disagreement = max_disagreement
+        if max_validation_error is not None and max_validation_error <= 0:
+            raise ValueError(f"max_validation_error must be > 0 or None, got {max_validation_error}")
+        if validation_size < 1:
+            raise ValueError(f"validation_size must be >= 1, got {validation_size}")
+        self.max_validation_error = max_validation_error
+        self.validation_size = int(validation_size)
+        #: the last validation error (NaN before the first check) and the batches skipped while it was too large
+        self.validation_error = float("nan")
+        self.n_paused_batches = 0
         #: imagined steps dropped by the disagreement cut-off
         self.n_cut_by_disagreement = 0
         self.target_freq = int(target_freq)
@@ -283,6 +300,11 @@ class ImaginationRolloutCallback(BaseCallback):
                 f"{type(dynamics).__name__} has a fit_replay_buffer method but is not a BufferFittedModel: subclass "
                 "sb3_naf.dynamics.BufferFittedModel (or LearnedDynamicsModel for a model fitted elsewhere), so that "
                 "the callback refits it and waits for its first fit"
+            )
+        if self.max_validation_error is not None and not isinstance(dynamics, BufferFittedModel):
+            raise ValueError(
+                "max_validation_error checks a model the callback refits on the replay buffer (a BufferFittedModel such "
+                f"as EnsembleModel), got {dynamics!r}"
             )
         if self.max_disagreement is not None and (
             not isinstance(dynamics, LearnedDynamicsModel) or type(dynamics).disagreement is LearnedDynamicsModel.disagreement
@@ -409,7 +431,11 @@ class ImaginationRolloutCallback(BaseCallback):
         ready = not isinstance(self.dynamics, LearnedDynamicsModel) or self.dynamics.is_fitted
         if ready and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
             self._steps_since_rollout = 0
-            self.rollout_batch()
+            if self.max_validation_error is not None and not self.validation_error <= self.max_validation_error:
+                self.n_paused_batches += 1  # the last refit predicts the recent real data too badly: wait for the next
+                self.logger.record("imagination/paused_batches", self.n_paused_batches)
+            else:
+                self.rollout_batch()
         if self.target_freq and self._steps_since_target >= self.target_freq:
             self._steps_since_target = 0
             self._log_targets()
@@ -422,10 +448,33 @@ class ImaginationRolloutCallback(BaseCallback):
         self._steps_since_fit = 0
         self.n_model_fits += 1
         self.logger.record("imagination/model_fits", self.n_model_fits)
+        if self.max_validation_error is not None:
+            self.validation_error = self.validate()
+            self.logger.record("imagination/validation_error", self.validation_error)
         for key, value in (stats or {}).items():
             if np.isscalar(value):
                 self.logger.record(f"imagination/model_{key}", value)
         return stats
+
+    def validate(self) -> float:
+        """
+        :return: the RMS error of the model's mean one-step prediction on the last ``validation_size`` real transitions,
+            per observation dimension in units of the real observations' std
+        """
+        assert isinstance(self.dynamics, BufferFittedModel)
+        buffer = self.algo.replay_buffer
+        assert buffer is not None
+        size = buffer.size()
+        count = min(size, int(np.ceil(self.validation_size / buffer.n_envs)))
+        rows = (buffer.pos - 1 - np.arange(count)) % buffer.buffer_size  # the newest rows, also once the ring wrapped
+        n = len(rows) * buffer.n_envs
+        obs = buffer.observations[rows].reshape(n, -1).astype(np.float64)
+        next_obs = buffer.next_observations[rows].reshape(n, -1).astype(np.float64)
+        actions = np.asarray(self.model.policy.unscale_action(buffer.actions[rows].reshape(n, -1)), dtype=np.float64)
+        real = buffer.observations[:size].reshape(size * buffer.n_envs, -1)
+        scale = np.maximum(real.std(axis=0), 1e-8)
+        error = (self.dynamics.mean_prediction(obs, actions) - next_obs) / scale
+        return float(np.sqrt(np.mean(error**2)))
 
     def sample_starts(self, n: int) -> ImaginationStarts | None:
         """``n`` start points drawn uniformly from the recorded recent episodes (None if none is recorded yet)."""
@@ -629,6 +678,8 @@ class ImaginationRolloutCallback(BaseCallback):
         "_seeded",
         "n_batches",
         "n_cut_by_disagreement",
+        "validation_error",
+        "n_paused_batches",
         "_steps_since_target",
         "model_errors",
         "target_stats",

@@ -290,6 +290,16 @@ class BufferFittedModel(LearnedDynamicsModel):
     """A learned model that :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` refits on the real transitions of
     the algorithm's replay buffer every ``model_train_freq`` env steps (:class:`~sb3_naf.dynamics.EnsembleModel`)."""
 
+    def mean_prediction(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """
+        The model's expected next state (what a validation compares with real transitions); default: :meth:`step`'s.
+
+        :param states: (B, state_dim)
+        :param actions: (B, action_dim), env units
+        :return: (B, state_dim)
+        """
+        return np.asarray(self.step(states, actions).next_states)
+
     @abstractmethod
     def fit_replay_buffer(self, buffer: Any, **fit_kwargs: Any) -> dict[str, Any]:
         """

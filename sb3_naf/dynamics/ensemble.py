@@ -767,6 +767,10 @@ class EnsembleModel(BufferFittedModel):
             return next_obs, rewards, out_var[:, : self.state_dim], out_var[:, self.state_dim]
         return next_obs, rewards
 
+    def mean_prediction(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """:return: the elite-mean next observation, (B, obs_dim)"""
+        return self.predict(states, actions, deterministic=True)[0]
+
     def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:  # type: ignore[override]
         """
         How much the elites disagree on the next observation: the std over elites of their mean predictions, per
