@@ -13,6 +13,9 @@ Variants (``--variants``):
   as plain NAF's does
 - ``naf_imr_mpc0.5``, ``naf_imr_mpc1``: ImR with MPC-0.5 / MPC-1 (the paper's "ImR,0.5" and "ImR,1" rows)
 - ``naf_imr_ensemble``: ImR on a learned probabilistic NN ensemble (``EnsembleModel``), refitted every 1000 steps
+- ``naf_imr_ensemble_known``, ``..._guard``, ``..._tau`` and their combinations: the ensemble with the env's known
+  reward of predicted steps (``EnsembleModel(reward_fn="known")``), with imagination paused after a refit whose
+  one-step validation error exceeds ``VALIDATION_BOUND`` (``max_validation_error``), with the target rate spread
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
 - ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
@@ -49,6 +52,10 @@ from learning import build_experiment, evaluate, make_eval_env
 from runner import add_arguments as add_runner_arguments
 from runner import run_grid
 
+#: the ``_guard`` variants' ``max_validation_error``: between the ensemble's one-step errors of good refits (0.1-0.2 of
+#: the real observations' std on Reacher-v5) and the refit that made NAF's targets diverge there (0.5),
+#: benchmarks/results/model_error_ensemble_Reacher-v5.md
+VALIDATION_BOUND = 0.3
 FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
 VARIANTS = (
     "naf",
@@ -73,6 +80,11 @@ VARIANTS = (
     "naf_imr_tvlg_tau_l3",
     # TVLG imagination switched off after 30 real episodes (the paper's practice on its gripper task)
     "naf_imr_tvlg_tau_stop30",
+    # the NN ensemble with the fixes of benchmarks/model_error.py's diagnosis
+    "naf_imr_ensemble_known",
+    "naf_imr_ensemble_guard",
+    "naf_imr_ensemble_known_guard",
+    "naf_imr_ensemble_known_guard_tau",
 )
 LABELS = {
     "naf": "NAF",
@@ -94,6 +106,10 @@ LABELS = {
     "naf_imr_tvlg_tau_l1": "NAF + ImR (TVLG, l = 1), target rate per real step",
     "naf_imr_tvlg_tau_l3": "NAF + ImR (TVLG, l = 3), target rate per real step",
     "naf_imr_tvlg_tau_stop30": "NAF + ImR (TVLG, off after 30 episodes), target rate per real step",
+    "naf_imr_ensemble_known": "NAF + ImR (ensemble, known reward)",
+    "naf_imr_ensemble_guard": "NAF + ImR (ensemble, refit validation)",
+    "naf_imr_ensemble_known_guard": "NAF + ImR (ensemble, known reward, refit validation)",
+    "naf_imr_ensemble_known_guard_tau": "NAF + ImR (ensemble, known reward, refit validation), target rate per real step",
 }
 
 
@@ -170,13 +186,17 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
         callbacks.append(mpc)
     imagination = None
     if dynamics is not None:
-        model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(gym.make(env_id))
+        parts = variant.split("_")
+        model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(
+            gym.make(env_id), reward_fn="known" if "known" in parts else None
+        )
         imagination = ImaginationRolloutCallback(
             model_arg,
             rollout_length=length,
             n_rollouts=length,
             rollout_freq=length,
             stop_after_episodes=imagination_stop(variant),
+            max_validation_error=VALIDATION_BOUND if "guard" in parts else None,
         )
         callbacks.append(imagination)
     eval_env = make_eval_env(experiment, seed + 20_000)
