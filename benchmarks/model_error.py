@@ -19,6 +19,7 @@ import itertools
 import os
 import sys
 import time
+import warnings
 from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -105,9 +106,11 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
         targets = [t for t in result["targets"] if lo < t["num_timesteps"] <= hi]
         if not part:
             continue
-        obs = np.nanmean(np.array([e["observation"] for e in part], dtype=float), axis=0)
-        reward = np.nanmean(np.array([e["reward"] for e in part], dtype=float), axis=0)
-        disagreement = np.nanmean(np.array([e["disagreement"] for e in part], dtype=float), axis=0)
+        with warnings.catch_warnings():  # all-NaN columns: no disagreement for TVLG, no rollout that long
+            warnings.simplefilter("ignore", RuntimeWarning)
+            obs = np.nanmean(np.array([e["observation"] for e in part], dtype=float), axis=0)
+            reward = np.nanmean(np.array([e["reward"] for e in part], dtype=float), axis=0)
+            disagreement = np.nanmean(np.array([e["disagreement"] for e in part], dtype=float), axis=0)
         rows.append(
             {
                 "steps": f"{int(lo)}-{int(hi)}",
