@@ -85,6 +85,8 @@ VARIANTS = (
     "naf_imr_ensemble_guard",
     "naf_imr_ensemble_known_guard",
     "naf_imr_ensemble_known_guard_tau",
+    "naf_imr_ensemble_known_tau",
+    "naf_imr_ensemble_tau_l3",
 )
 LABELS = {
     "naf": "NAF",
@@ -110,6 +112,8 @@ LABELS = {
     "naf_imr_ensemble_guard": "NAF + ImR (ensemble, refit validation)",
     "naf_imr_ensemble_known_guard": "NAF + ImR (ensemble, known reward, refit validation)",
     "naf_imr_ensemble_known_guard_tau": "NAF + ImR (ensemble, known reward, refit validation), target rate per real step",
+    "naf_imr_ensemble_known_tau": "NAF + ImR (ensemble, known reward), target rate per real step",
+    "naf_imr_ensemble_tau_l3": "NAF + ImR (ensemble, l = 3), target rate per real step",
 }
 
 
