@@ -16,6 +16,7 @@ Writes ``results/<tag>.json`` (every diagnosed batch), ``<tag>.md`` (a table per
 
 import argparse
 import itertools
+import json
 import os
 import sys
 import time
@@ -184,19 +185,33 @@ def main() -> None:
     parser.add_argument("--phases", type=int, default=5)
     parser.add_argument("--tag", default=None)
     parser.add_argument("--out", default=RESULTS_DIR)
+    parser.add_argument("--render", default=None, help="only rewrite the .md and .png of this earlier result JSON")
     args = parser.parse_args()
     tag = args.tag or f"model_error_{args.model}_{args.env.split('/')[-1]}"
-    result = run(args)
+    if args.render is not None:
+        with open(args.render) as file:
+            saved = json.load(file)
+        meta, result = saved.pop("meta"), saved
+        tag = os.path.splitext(os.path.basename(args.render))[0]
+    else:
+        result = run(args)
+        meta = metadata()
     result["phases"] = phases(result, args.phases)
     os.makedirs(args.out, exist_ok=True)
-    meta = metadata()
     write_json(os.path.join(args.out, f"{tag}.json"), {"meta": meta, **result})
     plot(result, os.path.join(args.out, f"{tag}.png"), f"{args.env}: NAF + ImR ({args.model}), seed {args.seed}")
     header = list(result["phases"][0]) if result["phases"] else []
     cells = [[f"{v:.4g}" if isinstance(v, float) else v for v in row.values()] for row in result["phases"]]
     table = markdown_table(header, cells) if cells else "(no diagnosed batch)"
+    returns = ", ".join(f"{e['samples']}: {e['eval_mean']:.2f}" for e in result["evaluations"])
     with open(os.path.join(args.out, f"{tag}.md"), "w") as file:
-        file.write(f"# Model error of {args.model} imagination on {args.env}\n\n{meta_markdown(meta)}\n\n{table}\n")
+        file.write(
+            f"# Model error of {args.model} imagination on {args.env}\n\n{meta_markdown(meta)}\n\n"
+            "Per span of training: the learned rollouts' error against the true simulator at the first and the last "
+            "rollout step (RMS over rollouts and dimensions in units of the real observations' std; reward: mean "
+            "absolute error), the ensemble's disagreement there, and the Bellman targets on real and imagined rows.\n\n"
+            f"{table}\n\nEvaluation returns (real samples: return): {returns}\n"
+        )
     print(table)
 
 
