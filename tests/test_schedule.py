@@ -220,6 +220,8 @@ def test_real_ratio_mixes_every_minibatch() -> None:
     assert real == pytest.approx(2 * 0.25) and imagined == pytest.approx(2 * 0.75)
     with pytest.raises(ValueError, match="real_ratio"):
         ImaginationSchedule(real_ratio=1.5)
+    with pytest.raises(ValueError, match="gradient_steps=-1"):  # the paper schedule needs a fixed I, refused at set-up
+        NAF("MlpPolicy", ENV, **{**small(), **paper_schedule(1, L), "gradient_steps": -1}).learn(10, callback=imagination())
 
 
 def test_mpc_steps_are_trained_on_with_the_schedule() -> None:

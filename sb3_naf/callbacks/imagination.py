@@ -240,6 +240,11 @@ class ImaginationRolloutCallback(BaseCallback):
         if getattr(model, "n_steps", 1) != 1:
             raise ValueError("ImaginationRolloutCallback needs n_steps=1: imagined rollouts are written as 1-step rows")
         self.schedule = bind_schedule(model)
+        if self.schedule.real_ratio is None and model.gradient_steps < 0:
+            raise ValueError(
+                "The paper schedule takes I real and I * l imagined minibatches per train() call: gradient_steps=-1 "
+                "(one update per env step collected) has no fixed I. Pass gradient_steps=I >= 1 (paper_schedule(I, l))"
+            )
         if self.active:
             self.schedule.attach()  # refuses a switched-off schedule: this callback's rows would never be trained on
             self.schedule.detach()  # attached for the length of learn() (_on_training_start .. _on_training_end)
