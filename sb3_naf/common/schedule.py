@@ -73,12 +73,11 @@ class ImaginationSchedule:
         # Not saved: whether an imagination callback runs now, and what lend() changed on the algorithm.
         self._attached = False
         self._lent: tuple[Any, int, float | None] | None = None
-        self._imagining_now = False
         self._phase = 0
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for key in ("_attached", "_lent", "_imagining_now", "_phase"):
+        for key in ("_attached", "_lent", "_phase"):
             state.pop(key, None)
         return state
 
@@ -175,7 +174,6 @@ class ImaginationSchedule:
             )
         tau = getattr(algorithm, "tau", None)
         self._lent = (algorithm, int(algorithm.gradient_steps), tau)
-        self._imagining_now = self.imagining(has_imagined)
         self._phase = 0
         if algorithm.gradient_steps > 0:
             algorithm.gradient_steps = self.updates(int(algorithm.gradient_steps), has_imagined)
@@ -191,7 +189,6 @@ class ImaginationSchedule:
         if tau is not None:
             algorithm.tau = tau
         self._lent = None
-        self._imagining_now = False
 
     @contextmanager
     def lent(self, algorithm: Any, has_imagined: bool) -> Iterator[None]:
