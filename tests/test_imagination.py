@@ -49,14 +49,17 @@ def replay_policy(actions: np.ndarray, starts: list[int]):
     return policy
 
 
-@pytest.mark.parametrize("env_id", ["Reacher-v5", "HalfCheetah-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["Reacher-v5", "HalfCheetah-v5", "Walker2d-v5", "sb3_naf/Reacher3-v0", "sb3_naf/Canada2d-v0"]
+)
 def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
     """From recorded states (after a reset and after steps), replaying the real actions in imagination gives the
     real observations, rewards and terminations to 1e-10 (Reacher-v5's reward reads body positions left by the
     previous RK4 step, outside the state vector: the model replays that step first). Reacher-v5 steps through its
-    batched replica (env_steps.py), HalfCheetah-v5 through its own step, the sb3_naf/ domains in mujoco.rollout."""
+    batched replica (env_steps.py) as HalfCheetah-v5 does, Walker2d-v5 through its own step, the sb3_naf/ domains in
+    mujoco.rollout."""
     env = gym.make(env_id)
-    model = MujocoModel(env)
+    model = MujocoModel(env, require_reward=False)  # imagination steps the env (or its replica), not a reward_fn
     obs, records, actions, rewards, terminated = real_trajectory(env, model, 30, seed=3)
     starts, length = [0, 5, 17], 8
     prev = [max(s - 1, 0) for s in starts]
@@ -75,16 +78,18 @@ def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
         np.testing.assert_array_equal(rollouts.terminated[i], terminated[s : s + length])
 
 
+@pytest.mark.parametrize("env_id", ["Reacher-v5", "HalfCheetah-v5"])
 @pytest.mark.parametrize("action_dtype", [np.float32, np.float64])
-def test_reacher_replica_steps_as_the_env_does(action_dtype: type) -> None:
-    """Reacher-v5's batched replica of step against the env's own step from the same MjData, over 40 steps of 3
-    rollouts: same data afterwards, the same observations and rewards bit for bit (the control cost in the action's
-    dtype, the distance by the env's 1-D norm)."""
+def test_replica_steps_as_the_env_does(env_id: str, action_dtype: type) -> None:
+    """An env's batched replica of step (env_steps.py) against the env's own step from the same MjData, over 40 steps
+    of 3 rollouts: the same state afterwards (qpos, qvel, warm start), the same observations and rewards bit for bit
+    (Reacher-v5: the control cost in the action's dtype, the distance by the env's 1-D norm)."""
+    from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
     from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
     from sb3_naf.dynamics.env_steps import exact_step_function
 
-    env = gym.make("Reacher-v5").unwrapped
+    env = gym.make(env_id).unwrapped
     replica = exact_step_function(env)
     assert replica is not None
     rng = np.random.default_rng(0)
@@ -93,8 +98,9 @@ def test_reacher_replica_steps_as_the_env_does(action_dtype: type) -> None:
         env.reset(seed=seed)
         datas.append(mujoco_copy(env))
     twins = [mujoco_copy(env, data) for data in datas]
+    nu = env.action_space.shape[0]
     for _ in range(40):
-        actions = rng.uniform(-1.5, 1.5, size=(3, 2)).astype(action_dtype)  # beyond ctrlrange too: MuJoCo clamps
+        actions = rng.uniform(-1.5, 1.5, size=(3, nu)).astype(action_dtype)  # beyond ctrlrange too: MuJoCo clamps
         obs, rewards, terminated = replica(datas, actions)
         for i, twin in enumerate(twins):
             env.data = twin
@@ -103,13 +109,18 @@ def test_reacher_replica_steps_as_the_env_does(action_dtype: type) -> None:
             assert rewards[i] == r and terminated[i] == term
             np.testing.assert_array_equal(datas[i].qpos, twin.qpos)
             np.testing.assert_array_equal(datas[i].qvel, twin.qvel)
+            np.testing.assert_array_equal(datas[i].qacc_warmstart, twin.qacc_warmstart)
     env.data = own
 
     class CustomReacher(ReacherEnv):  # a subclass may change step: no replica, the env's own step is used
         pass
 
+    class CustomCheetah(HalfCheetahEnv):
+        pass
+
     assert exact_step_function(CustomReacher()) is None
-    assert exact_step_function(gym.make("HalfCheetah-v5").unwrapped) is None
+    assert exact_step_function(CustomCheetah()) is None
+    assert exact_step_function(gym.make("Hopper-v5").unwrapped) is None
 
 
 def mujoco_copy(env, data=None):

@@ -52,13 +52,51 @@ def _reacher_v5_step(env: MujocoEnv) -> EnvStepFn:
     return step
 
 
+def _half_cheetah_v5_step(env: MujocoEnv) -> EnvStepFn:
+    """
+    Gymnasium's ``HalfCheetahEnv`` (half_cheetah_v5.py): the x velocity from ``qpos[0]`` before and after
+    ``do_simulation``, the observation of ``qpos`` (without x unless configured) and ``qvel``, never a termination.
+
+    ``do_simulation``'s ``mj_rnePostConstraint`` is left out: it fills only force quantities (``cacc``, ``cfrc_*``) that
+    neither this env's observation and reward nor the next ``mj_step`` read, so the MjDatas' states stay the env's bit
+    for bit (``tests/test_imagination.py``).
+    """
+    model, frame_skip = env.model, int(env.frame_skip)
+    forward_w, ctrl_w = float(env._forward_reward_weight), float(env._ctrl_cost_weight)  # type: ignore[attr-defined]
+    first = 1 if env._exclude_current_positions_from_observation else 0  # type: ignore[attr-defined]
+    dt = env.dt
+    nq, nv = model.nq, model.nv
+
+    def step(datas: list[mujoco.MjData], actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        m = len(datas)
+        x_before, qpos, qvel = np.empty(m), np.empty((m, nq)), np.empty((m, nv))
+        for i, data in enumerate(datas):
+            x_before[i] = data.qpos[0]
+            data.ctrl[:] = actions[i]
+            mujoco.mj_step(model, data, nstep=frame_skip)
+            qpos[i], qvel[i] = data.qpos, data.qvel
+        obs = np.concatenate([qpos[:, first:], qvel], axis=1)
+        x_velocity = (qpos[:, 0] - x_before) / dt
+        # control_cost: the weight times the sum of squares in the action's dtype (float32 under SB3), as the env
+        ctrl_cost = ctrl_w * np.square(actions).sum(axis=1)
+        rewards = forward_w * x_velocity - ctrl_cost
+        return obs, rewards.astype(np.float64), np.zeros(m, dtype=bool)
+
+    return step
+
+
 def exact_step_function(env: MujocoEnv) -> EnvStepFn | None:
     """
     :param env: an unwrapped Gymnasium MuJoCo env
-    :return: the env's batched replica of ``step``, or ``None`` where there is none (the caller steps the env itself)
+    :return: the env's batched replica of ``step``, or ``None`` where there is none (the caller steps the env itself):
+        Reacher-v5 and HalfCheetah-v5, for their exact classes only
     """
+    from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
     from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
-    if type(env) is ReacherEnv:
-        return _reacher_v5_step(env)
-    return None
+    replicas: dict[type, Callable[[MujocoEnv], EnvStepFn]] = {
+        ReacherEnv: _reacher_v5_step,
+        HalfCheetahEnv: _half_cheetah_v5_step,
+    }
+    factory = replicas.get(type(env))
+    return factory(env) if factory is not None else None
