@@ -56,7 +56,7 @@ from runner import run_grid
 #: the real observations' std on Reacher-v5) and the refit that made NAF's targets diverge there (0.5),
 #: benchmarks/results/model_error_ensemble_Reacher-v5.md
 VALIDATION_BOUND = 0.3
-FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s"]
+FIELDS = ["samples", "agent_timesteps", "mpc_timesteps", "imagined", "eval_mean", "eval_std", "wall_s", "fit_s"]
 VARIANTS = (
     "naf",
     "naf_mpc0.5",
@@ -87,6 +87,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_guard_tau",
     "naf_imr_ensemble_known_tau",
     "naf_imr_ensemble_tau_l3",
+    "naf_imr_ensemble_known_tau_l3",
 )
 LABELS = {
     "naf": "NAF",
@@ -114,6 +115,7 @@ LABELS = {
     "naf_imr_ensemble_known_guard_tau": "NAF + ImR (ensemble, known reward, refit validation), target rate per real step",
     "naf_imr_ensemble_known_tau": "NAF + ImR (ensemble, known reward), target rate per real step",
     "naf_imr_ensemble_tau_l3": "NAF + ImR (ensemble, l = 3), target rate per real step",
+    "naf_imr_ensemble_known_tau_l3": "NAF + ImR (ensemble, known reward, l = 3), target rate per real step",
 }
 
 
@@ -218,6 +220,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
                 "eval_mean": float(mean),
                 "eval_std": float(std),
                 "wall_s": time.perf_counter() - start,
+                "fit_s": imagination.fit_seconds if imagination else 0.0,
             }
         )
         print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
@@ -356,6 +359,10 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
     naf_episodes = (
         float(np.nanmedian([first_reaching(rows, naf_threshold) for rows in base])) / episode_length if base else np.nan
     )
+    # issue 19's collapse rule: a seed whose final evaluation is below its own best by more than the spread (max - min)
+    # of plain NAF's seeds' best returns
+    naf_bests = [max(r["eval_mean"] for r in rows) for rows in base] if base else []
+    naf_spread = float(np.ptp(naf_bests)) if naf_bests else np.nan
     table, records = [], []
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for variant in [v for v in args.variants if v in runs]:
@@ -364,6 +371,9 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         to_own = np.array([first_reaching(rows, within_5_percent(best)) for rows, best in zip(seed_runs, bests, strict=True)])
         to_naf = np.array([first_reaching(rows, naf_threshold) for rows in seed_runs])
         per_step = [rows[-1]["wall_s"] / rows[-1]["samples"] for rows in seed_runs]
+        finals = np.array([rows[-1]["eval_mean"] for rows in seed_runs])
+        collapsed = int(np.sum(bests - finals > naf_spread)) if np.isfinite(naf_spread) else None
+        fit_s = [rows[-1].get("fit_s", np.nan) for rows in seed_runs]
         reached = to_naf[np.isfinite(to_naf)]
         to_fixed = (
             np.array([first_reaching(rows, args.threshold) for rows in seed_runs]) if args.threshold is not None else None
@@ -380,6 +390,9 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
             "median_episodes_to_naf_threshold": median_to_naf,
             "ratio_to_naf_episodes": median_to_naf / naf_episodes if base else None,
             "wall_ms_per_real_step": 1000 * float(np.mean(per_step)),
+            "final": finals.tolist(),
+            "collapsed_seeds": collapsed,
+            "model_fit_s_per_run": float(np.mean(fit_s)),
             "imagined_per_run": float(np.mean([rows[-1]["imagined"] for rows in seed_runs])),
             "mpc_steps_per_run": float(np.mean([rows[-1]["mpc_timesteps"] for rows in seed_runs])),
         }
@@ -392,12 +405,15 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
                 len(seed_runs),
                 record["samples"],
                 f"{bests.mean():.2f} ± {bests.std():.2f}",
+                " / ".join(f"{v:.1f}" for v in finals),
+                "" if collapsed is None else f"{collapsed}/{len(seed_runs)}",
                 f"{np.nanmedian(to_own) / episode_length:.0f}",
                 f"{len(reached)}/{len(to_naf)}"
                 + (f", median {np.median(reached) / episode_length:.0f}" if len(reached) else ""),
                 f"{record['ratio_to_naf_episodes']:.2f}" if base and np.isfinite(median_to_naf) else "",
                 *([reach_cell(to_fixed / episode_length)] if to_fixed is not None else []),
                 f"{record['wall_ms_per_real_step']:.1f}",
+                "" if not np.isfinite(record["model_fit_s_per_run"]) else f"{record['model_fit_s_per_run']:.0f}",
                 f"{record['imagined_per_run']:.0f}",
             ]
         )
@@ -420,11 +436,14 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         "seeds",
         "real samples",
         "best return",
+        "final returns",
+        "collapsed seeds",
         "episodes to 5% of own best (median)",
         "reached plain NAF's threshold (episodes)",
         "episodes / plain NAF's",
         *([f"reached {args.threshold:g} (episodes)"] if args.threshold is not None else []),
         "wall ms per real step",
+        "model fit s per run",
         "imagined transitions",
     ]
     speed_header = ["env", "path", "starts x length", "imagined transitions/s", "raw mujoco.rollout transitions/s", "ratio"]
@@ -459,7 +478,9 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
             f"{args.eval_every} real samples on {args.eval_episodes} episodes. 'episodes to 5% of own best': Table 2's "
             f"second row; 'plain NAF's threshold': within 5% of plain NAF's mean best ({naf_threshold:.2f}); "
             "'episodes / plain NAF's': the median episodes to that threshold over plain NAF's (all seeds must reach "
-            "it). Wall time: two runs shared the 2 cores.\n\n"
+            "it). 'collapsed seeds': a final evaluation below the seed's own best by more than the range of plain NAF's "
+            f"best returns ({naf_spread:.2f}). Wall time: two runs shared the 2 cores; model fit time: blank for runs "
+            "recorded before it was.\n\n"
         )
         file.write(markdown_table(header, table) + "\n\n")
         if speed_rows:

@@ -39,3 +39,28 @@ def test_mbpo_builds_the_recipe_and_trains_on_mixed_minibatches(algorithm) -> No
     mixed, remainder = divmod(schedule.n_imagined_sampled, 19)
     assert remainder == 0 and schedule.n_imagined_minibatches == 0
     assert schedule.n_real_sampled == mixed * 1 + schedule.n_real_minibatches * 20
+    # the wall-time counters of the benchmarks' "model fit s" columns
+    assert callback.fit_seconds > 0 and callback.rollout_seconds > 0
+
+
+def test_fit_and_rollout_seconds_survive_save_and_load(tmp_path) -> None:
+    from sb3_naf.callbacks import ImaginationRolloutCallback
+
+    model, callback = mbpo(
+        "InvertedPendulum-v5",
+        rollout_length=1,
+        n_rollouts=4,
+        gradient_steps=1,
+        model_train_freq=30,
+        learning_starts=30,
+        ensemble_kwargs={"n_members": 2, "n_elites": 1, "hidden_sizes": (8,)},
+        seed=0,
+        batch_size=16,
+        policy_kwargs={"net_arch": [8]},
+    )
+    model.learn(70, callback=callback)
+    callback.save(str(tmp_path / "imagination"))
+    fresh = ImaginationRolloutCallback(EnsembleModel.from_env(model.get_env(), n_members=2, n_elites=1, hidden_sizes=(8,)))
+    fresh.load(str(tmp_path / "imagination"))
+    assert fresh.fit_seconds == callback.fit_seconds > 0
+    assert fresh.rollout_seconds == callback.rollout_seconds > 0

@@ -8,6 +8,7 @@ of an :class:`~sb3_naf.common.buffers.ImaginationReplayBuffer`. The algorithm tr
 import copy
 import os
 import pickle
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -75,7 +76,7 @@ class ImaginationRolloutCallback(BaseCallback):
     logged apart: ``imagination/transitions``, ``imagination/rollouts``, ``imagination/reward_mean`` (last batch),
     ``imagination/terminations``, ``imagination/size``, ``imagination/real_sampled``, ``imagination/imagined_sampled``
     (rows the algorithm's minibatches took from each part), ``imagination/gradient_steps`` (of the next ``train()``
-    call), ``imagination/active``.
+    call), ``imagination/active``, ``imagination/rollout_time_s`` and ``model/fit_time_s`` (wall seconds so far).
 
     Resume: :meth:`save` / :meth:`load` carry what the callback accumulates; with ``model.save``,
     ``save_replay_buffer`` and ``learn(..., reset_num_timesteps=False)`` a resumed run goes on as an uninterrupted one
@@ -196,6 +197,9 @@ class ImaginationRolloutCallback(BaseCallback):
         self.n_terminations = 0
         self.n_real_episodes = 0
         self.n_model_fits = 0
+        #: wall seconds spent refitting the learned model and making rollouts (their diagnostics excluded)
+        self.fit_seconds = 0.0
+        self.rollout_seconds = 0.0
         #: rollout batches made (the model-error diagnostics run on every model_error_freq-th)
         self.n_batches = 0
         self.last_reward_mean = float("nan")
@@ -449,10 +453,13 @@ class ImaginationRolloutCallback(BaseCallback):
     def fit_dynamics(self) -> dict[str, Any]:
         """Refit a learned model on the real buffer (``fit_replay_buffer``); logs ``imagination/model_*``."""
         assert isinstance(self.dynamics, BufferFittedModel)
+        start = time.perf_counter()
         stats = self.dynamics.fit_replay_buffer(self.algo.replay_buffer, **self.model_train_kwargs)
+        self.fit_seconds += time.perf_counter() - start
         self._steps_since_fit = 0
         self.n_model_fits += 1
         self.logger.record("imagination/model_fits", self.n_model_fits)
+        self.logger.record("model/fit_time_s", self.fit_seconds)
         if self.max_validation_error is not None:
             self.validation_error = self.validate()
             self.logger.record("imagination/validation_error", self.validation_error)
@@ -552,9 +559,11 @@ class ImaginationRolloutCallback(BaseCallback):
         if starts is None:
             return None
         assert self.dynamics is not None
+        start = time.perf_counter()
         rollouts = self.dynamics.imagine(starts, self._policy(m), length)
         if self.max_disagreement is not None:
             rollouts = self._cut_by_disagreement(rollouts)
+        self.rollout_seconds += time.perf_counter() - start
         due = self._truth is not None and self.n_batches % self.model_error_freq == 0  # type: ignore[operator]
         self.n_batches += 1
         if due:
@@ -655,6 +664,7 @@ class ImaginationRolloutCallback(BaseCallback):
         record("imagination/imagined_sampled", self.schedule.n_imagined_sampled)
         record("imagination/active", int(self.active))
         record("imagination/gradient_steps", self.algo.gradient_steps)
+        record("imagination/rollout_time_s", self.rollout_seconds)
         if self.n_transitions:
             record("imagination/reward_mean", self.last_reward_mean)
 
@@ -675,6 +685,8 @@ class ImaginationRolloutCallback(BaseCallback):
         "n_terminations",
         "n_real_episodes",
         "n_model_fits",
+        "fit_seconds",
+        "rollout_seconds",
         "last_reward_mean",
         "_episodes",
         "_next_episode_id",
@@ -726,7 +738,7 @@ class ImaginationRolloutCallback(BaseCallback):
         with open(path + ".pkl", "rb") as file:
             state = pickle.load(file)
         for key in self._STATE:
-            setattr(self, key, state[key])
+            setattr(self, key, state.get(key, getattr(self, key)))  # files from before a counter existed: its default
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
         self._diagnostics_rng = np.random.default_rng()

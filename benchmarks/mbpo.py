@@ -1,0 +1,235 @@
+"""
+MBPO's recipe (:func:`sb3_naf.callbacks.recipes.mbpo`) against plain SAC on a Gymnasium MuJoCo task MBPO reported,
+side by side, every real step counted: the public anchor of model-based acceleration with a learned model.
+
+Both runs start learning after the same ``--learning-starts`` random steps (MBPO's code: 5000 initial exploration
+steps; less here to fit the machine, the same for both). SAC: SB3's defaults (one update per env step). MBPO: the
+recipe's defaults (ensemble 7/5 of 4 x 200, refit every 250 steps, 400 rollouts per env step, ``real_ratio`` 0.05,
+20 updates per env step), rollout length ``--rollout-length`` (MBPO's InvertedPendulum: 1; Hopper: its schedule).
+
+Writes ``results/<tag>.{md,csv,json,png}`` and one CSV per run under ``results/<tag>_runs/`` (resumable).
+
+    python benchmarks/mbpo.py --env InvertedPendulum-v5 --samples 6000 --seeds 0 1 2 --jobs 2
+"""
+
+import argparse
+import csv
+import os
+import sys
+import time
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
+from runner import add_arguments as add_runner_arguments
+from runner import run_grid
+
+FIELDS = ["samples", "eval_mean", "eval_std", "imagined", "wall_s", "fit_s", "rollout_s"]
+VARIANTS = ("sac", "sac_mbpo")
+LABELS = {"sac": "SAC", "sac_mbpo": "SAC + MBPO recipe (ensemble imagination)"}
+
+
+def run_path(run_dir: str, env_id: str, variant: str, seed: int) -> str:
+    return os.path.join(run_dir, f"{env_id.replace('/', '_')}_{variant}_seed{seed}.csv")
+
+
+def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path: str) -> str:
+    """One run: evaluated every ``args.eval_every`` real steps until ``args.samples``; rows to ``path``."""
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_naf.callbacks.recipes import mbpo
+
+    th.set_num_threads(1)
+    if os.path.exists(path):
+        return path  # resume: finished earlier
+    imagination = None
+    if variant == "sac_mbpo":
+        model, imagination = mbpo(env_id, rollout_length=args.rollout_length, learning_starts=args.learning_starts, seed=seed)
+    else:
+        model = SAC("MlpPolicy", env_id, learning_starts=args.learning_starts, seed=seed)
+    eval_env = Monitor(gym.make(env_id))
+    eval_env.reset(seed=seed + 20_000)
+    rows: list[dict[str, Any]] = []
+    start = time.perf_counter()
+
+    def record(algo: Any, n_samples: int) -> None:
+        mean, std = evaluate_policy(algo, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+        rows.append(
+            {
+                "samples": n_samples,
+                "eval_mean": float(mean),
+                "eval_std": float(std),
+                "imagined": imagination.n_transitions if imagination else 0,
+                "wall_s": time.perf_counter() - start,
+                "fit_s": imagination.fit_seconds if imagination else 0.0,
+                "rollout_s": imagination.rollout_seconds if imagination else 0.0,
+            }
+        )
+        print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
+
+    callbacks: list[Any] = [imagination] if imagination else []
+    callbacks.append(budget_evaluation(lambda algo: algo.num_timesteps, args.samples, args.eval_every, record))
+    model.learn(args.samples, callback=callbacks)
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+    return path
+
+
+def load_runs(run_dir: str, env_id: str, seeds: list[int]) -> dict[str, list[list[dict[str, float]]]]:
+    runs: dict[str, list[list[dict[str, float]]]] = {}
+    for variant in VARIANTS:
+        for seed in seeds:
+            path = run_path(run_dir, env_id, variant, seed)
+            if os.path.exists(path):
+                with open(path) as file:
+                    rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(file)]
+                if rows:
+                    runs.setdefault(variant, []).append(rows)
+    return runs
+
+
+def first_reaching(rows: list[dict[str, float]], threshold: float) -> float:
+    """Real steps at the first evaluation with a return >= threshold (nan if none)."""
+    return next((row["samples"] for row in rows if row["eval_mean"] >= threshold), float("nan"))
+
+
+def aggregate(args: argparse.Namespace, run_dir: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = load_runs(run_dir, args.env, args.seeds)
+    base = runs.get("sac")
+    # SAC's threshold: within 5% of its mean best return, as benchmarks/acceleration.py's plain-NAF threshold
+    threshold = float(np.mean([max(r["eval_mean"] for r in rows) for rows in base])) if base else float("nan")
+    threshold -= 0.05 * abs(threshold)
+    sac_steps = float(np.median([first_reaching(rows, threshold) for rows in base])) if base else float("nan")
+    records, table = [], []
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for variant, seed_runs in runs.items():
+        bests = np.array([max(row["eval_mean"] for row in rows) for rows in seed_runs])
+        finals = np.array([rows[-1]["eval_mean"] for rows in seed_runs])
+        reach = np.array([first_reaching(rows, threshold) for rows in seed_runs])
+        reached = reach[np.isfinite(reach)]
+        median = float(np.median(reach)) if len(reached) == len(reach) else float("nan")
+        per_step = [rows[-1]["wall_s"] / rows[-1]["samples"] for rows in seed_runs]
+        fit_share = [rows[-1]["fit_s"] / rows[-1]["wall_s"] for rows in seed_runs]
+        record = {
+            "variant": variant,
+            "seeds": len(seed_runs),
+            "samples": int(seed_runs[0][-1]["samples"]),
+            "best": bests.tolist(),
+            "final": finals.tolist(),
+            "steps_to_sac_threshold": reach.tolist(),
+            "median_steps_to_sac_threshold": median,
+            "ratio_to_sac": median / sac_steps if np.isfinite(median) and np.isfinite(sac_steps) else None,
+            "wall_ms_per_real_step": 1000 * float(np.mean(per_step)),
+            "fit_share_of_wall": float(np.mean(fit_share)),
+            "fit_s_per_run": float(np.mean([rows[-1]["fit_s"] for rows in seed_runs])),
+            "imagined_per_run": float(np.mean([rows[-1]["imagined"] for rows in seed_runs])),
+        }
+        records.append(record)
+        table.append(
+            [
+                LABELS[variant],
+                len(seed_runs),
+                record["samples"],
+                f"{bests.mean():.1f} ± {bests.std():.1f}",
+                " / ".join(f"{v:.0f}" for v in finals),
+                f"{len(reached)}/{len(reach)}" + (f", median {np.median(reached):.0f}" if len(reached) else ""),
+                f"{record['ratio_to_sac']:.2f}" if record["ratio_to_sac"] is not None else "",
+                f"{record['wall_ms_per_real_step']:.1f}",
+                f"{record['fit_s_per_run']:.0f} ({100 * record['fit_share_of_wall']:.0f}%)",
+                f"{record['imagined_per_run']:.0f}",
+            ]
+        )
+        n = min(len(rows) for rows in seed_runs)
+        x = np.array([row["samples"] for row in seed_runs[0][:n]])
+        curves = np.array([[row["eval_mean"] for row in rows[:n]] for rows in seed_runs])
+        ax.plot(x, curves.mean(axis=0), label=LABELS[variant])
+        ax.fill_between(x, curves.mean(axis=0) - curves.std(axis=0), curves.mean(axis=0) + curves.std(axis=0), alpha=0.15)
+    if base:
+        ax.axhline(threshold, color="grey", lw=0.8, ls="--", label="SAC: within 5% of its best")
+    ax.set_xlabel("real env steps")
+    ax.set_ylabel(f"evaluation return ({args.eval_episodes} episodes), mean ± std over seeds")
+    ax.set_title(f"{args.env}: MBPO's recipe against SAC")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = os.path.join(args.out, args.tag)
+    fig.savefig(out + ".png", dpi=110)
+    header = [
+        "run",
+        "seeds",
+        "real steps",
+        "best return",
+        "final returns",
+        "reached SAC's threshold (steps)",
+        "steps / SAC's",
+        "wall ms per real step",
+        "model fit s per run (share of wall)",
+        "imagined transitions",
+    ]
+    meta = metadata()
+    meta["machine"]["workers"] = args.jobs
+    settings = {k: v for k, v in vars(args).items() if k != "aggregate_only"}
+    write_json(out + ".json", {"meta": meta, "settings": settings, "results": records, "sac_threshold": threshold})
+    with open(out + ".csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(header)
+        writer.writerows(table)
+    with open(out + ".md", "w") as file:
+        file.write(f"# MBPO's recipe against SAC on {args.env}\n\n{meta_markdown(meta)}\n\n")
+        file.write(
+            f"{args.samples} real steps per run, {args.learning_starts} random steps first (both), the greedy policy "
+            f"evaluated every {args.eval_every} steps on {args.eval_episodes} episodes. MBPO: rollout length "
+            f"{args.rollout_length}, the recipe's other defaults. 'SAC's threshold': within 5% of SAC's mean best "
+            f"({threshold:.1f}); 'steps / SAC's': the median real steps to it over SAC's (all seeds must reach it). "
+            f"Wall time: {args.jobs} runs shared the 2 cores.\n\n"
+        )
+        file.write(markdown_table(header, table) + "\n")
+        if args.note:
+            file.write(f"\n{args.note}\n")
+    print(markdown_table(header, table))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="InvertedPendulum-v5")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--samples", type=int, default=6000)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--rollout-length", type=int, default=1, help="MBPO's InvertedPendulum: 1")
+    parser.add_argument("--eval-every", type=int, default=500)
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--jobs", type=int, default=2)
+    add_runner_arguments(parser)
+    parser.add_argument("--tag", default="mbpo")
+    parser.add_argument("--out", default=RESULTS_DIR)
+    parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+    run_dir = os.path.join(args.out, f"{args.tag}_runs")
+    os.makedirs(run_dir, exist_ok=True)
+    if not args.aggregate_only:
+        jobs = [(args.env, variant, seed) for variant in sorted(args.variants, reverse=True) for seed in args.seeds]
+        paths = [run_path(run_dir, *job) for job in jobs]
+        run_grid("mbpo", "run_one", [(*job, args) for job in jobs], paths, args.jobs, args.ray_address)
+    aggregate(args, run_dir)
+
+
+if __name__ == "__main__":
+    main()
