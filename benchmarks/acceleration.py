@@ -16,6 +16,8 @@ Variants (``--variants``):
 - ``naf_imr_ensemble_known``, ``..._guard``, ``..._tau`` and their combinations: the ensemble with the env's known
   reward of predicted steps (``EnsembleModel(reward_fn="known")``), with imagination paused after a refit whose
   one-step validation error exceeds ``VALIDATION_BOUND`` (``max_validation_error``), with the target rate spread
+  over the 1 + l updates of a real step (``_tau``), with the elites' mean prediction instead of a random elite's
+  sample (``_mean``: ``EnsembleModel(deterministic=True)``), and with l = N (``_l<N>``)
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
 - ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
@@ -88,6 +90,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_tau",
     "naf_imr_ensemble_tau_l3",
     "naf_imr_ensemble_known_tau_l3",
+    "naf_imr_ensemble_known_mean_tau_l3",
 )
 LABELS = {
     "naf": "NAF",
@@ -116,6 +119,7 @@ LABELS = {
     "naf_imr_ensemble_known_tau": "NAF + ImR (ensemble, known reward), target rate per real step",
     "naf_imr_ensemble_tau_l3": "NAF + ImR (ensemble, l = 3), target rate per real step",
     "naf_imr_ensemble_known_tau_l3": "NAF + ImR (ensemble, known reward, l = 3), target rate per real step",
+    "naf_imr_ensemble_known_mean_tau_l3": "NAF + ImR (ensemble mean, known reward, l = 3), target rate per real step",
 }
 
 
@@ -194,7 +198,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if dynamics is not None:
         parts = variant.split("_")
         model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(
-            gym.make(env_id), reward_fn="known" if "known" in parts else None
+            gym.make(env_id), reward_fn="known" if "known" in parts else None, deterministic="mean" in parts
         )
         imagination = ImaginationRolloutCallback(
             model_arg,

@@ -3,7 +3,9 @@ MBPO's recipe (:func:`sb3_naf.callbacks.recipes.mbpo`) against plain SAC on a Gy
 side by side, every real step counted: the public anchor of model-based acceleration with a learned model.
 
 Both runs start learning after the same ``--learning-starts`` random steps (MBPO's code: 5000 initial exploration
-steps; less here to fit the machine, the same for both). SAC: SB3's defaults (one update per env step). MBPO: the
+steps; less here to fit the machine, the same for both), with the same ``--net-arch`` (default 64 x 64 against SB3's
+and MBPO's 256 x 256: MBPO's 20 updates per step on 256 x 256 took about 1 s per real step on this 2-core machine).
+SAC: SB3's defaults otherwise (one update per env step). MBPO: the
 recipe's defaults (ensemble 7/5 of 4 x 200, refit every 250 steps, 400 rollouts per env step, ``real_ratio`` 0.05,
 20 updates per env step), rollout length ``--rollout-length`` (MBPO's InvertedPendulum: 1; Hopper: its schedule).
 
@@ -51,10 +53,13 @@ def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path
     if os.path.exists(path):
         return path  # resume: finished earlier
     imagination = None
+    kwargs: dict[str, Any] = {"learning_starts": args.learning_starts, "seed": seed}
+    if args.net_arch:
+        kwargs["policy_kwargs"] = {"net_arch": list(args.net_arch)}
     if variant == "sac_mbpo":
-        model, imagination = mbpo(env_id, rollout_length=args.rollout_length, learning_starts=args.learning_starts, seed=seed)
+        model, imagination = mbpo(env_id, rollout_length=args.rollout_length, **kwargs)
     else:
-        model = SAC("MlpPolicy", env_id, learning_starts=args.learning_starts, seed=seed)
+        model = SAC("MlpPolicy", env_id, **kwargs)
     eval_env = Monitor(gym.make(env_id))
     eval_env.reset(seed=seed + 20_000)
     rows: list[dict[str, Any]] = []
@@ -193,7 +198,8 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
     with open(out + ".md", "w") as file:
         file.write(f"# MBPO's recipe against SAC on {args.env}\n\n{meta_markdown(meta)}\n\n")
         file.write(
-            f"{args.samples} real steps per run, {args.learning_starts} random steps first (both), the greedy policy "
+            f"{args.samples} real steps per run, {args.learning_starts} random steps first (both), SAC's networks "
+            f"{args.net_arch or 'SB3 default'} (both), the greedy policy "
             f"evaluated every {args.eval_every} steps on {args.eval_episodes} episodes. MBPO: rollout length "
             f"{args.rollout_length}, the recipe's other defaults. 'SAC's threshold': within 5% of SAC's mean best "
             f"({threshold:.1f}); 'steps / SAC's': the median real steps to it over SAC's (all seeds must reach it). "
@@ -213,6 +219,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=6000)
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--rollout-length", type=int, default=1, help="MBPO's InvertedPendulum: 1")
+    parser.add_argument(
+        "--net-arch", type=int, nargs="*", default=[64, 64], help="SAC's hidden layers, both runs [SB3 and MBPO: 256 256]"
+    )
     parser.add_argument("--eval-every", type=int, default=500)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=2)

@@ -79,6 +79,12 @@ def test_reacher_one_step_error_beats_no_change(reacher_data, reacher_model) -> 
     assert model_mse < 0.2 * no_change_mse
     assert reward_mse < 0.1 * np.var(test["rewards"])
     assert np.all(np.diff(stats["train_nll_history"][:5]) < 0)  # the NLL falls in the first epochs
+    # per dimension, against the change itself: the joint angles' cos (dims 0-1) are predicted to 0.11 and 0.07 of
+    # their change; with the constant target position (dims 4-5) in the loss they were 0.23 and 0.34 (and 0.96-0.99
+    # with MBPO's 4 x 200 ensemble), as its NLL pulled the shared layers to those outputs
+    change = test["next_obs"] - test["obs"]
+    relative = np.sqrt(np.mean((predicted - test["next_obs"]) ** 2, axis=0) / np.mean(change**2, axis=0).clip(1e-24))
+    assert np.all(relative[:2] < 0.17), relative
 
 
 def test_save_load_reproduces_predictions_and_samples(reacher_data, reacher_model, tmp_path) -> None:
@@ -143,10 +149,14 @@ def test_step_samples_the_elite_mixture(reacher_data, reacher_model, tmp_path) -
     mean, _, var, reward_var = model.predict(x[:1], u[:1], return_variance=True)
     samples = model.step(x, u)
     # A random elite, then its Gaussian: the samples have the mixture's mean and variance (aleatoric + epistemic).
-    assert np.all(np.abs(samples.next_states.mean(0) - mean[0]) <= 4 * np.sqrt(var[0] / len(x)))
-    np.testing.assert_allclose(samples.next_states.var(0), var[0], rtol=0.1)
+    # (+ 1e-12: the constant target position, variance 0, differs by float rounding only)
+    assert np.all(np.abs(samples.next_states.mean(0) - mean[0]) <= 4 * np.sqrt(var[0] / len(x)) + 1e-12)
+    np.testing.assert_allclose(samples.next_states.var(0), var[0], rtol=0.1, atol=1e-20)
     np.testing.assert_allclose(samples.rewards.var(), reward_var[0], rtol=0.1)
-    assert np.all(var > 0)
+    # the varying outputs have a variance, the constant ones (the target position, dims 4-5) none
+    learned = model.learned_outputs[: x.shape[1]].numpy()
+    np.testing.assert_array_equal(learned, [True] * 4 + [False] * 2 + [True] * 4)
+    assert np.all(var[:, learned] > 0) and np.all(var[:, ~learned] == 0)
     model.deterministic = True
     np.testing.assert_array_equal(model.step(x[:3], u[:3]).next_states, model.predict(x[:3], u[:3])[0])
 
@@ -347,3 +357,29 @@ def test_fit_replay_buffer_unscales_actions() -> None:
     stats = model.fit_replay_buffer(buffer, max_epochs=2)
     assert stats["n_train"] + stats["n_holdout"] == 300 and model.fitted
     assert model.step(obs[:5], actions[:5]).next_states.shape == (5, 3)
+
+
+def test_constant_outputs_are_left_out_of_the_fit() -> None:
+    """An output that never changes in the data (Reacher-v5's target position) is not fitted: predicted as its
+    constant with variance 0 (the loss side: test_reacher_one_step_error_beats_no_change)."""
+    rng = np.random.default_rng(0)
+    n = 2000
+    obs = np.column_stack([rng.normal(size=n), rng.normal(size=n), np.full(n, 0.3)])
+    act = rng.uniform(-1, 1, size=(n, 1))
+    next_obs = obs + np.column_stack([0.1 * obs[:, 1] * act[:, 0], 0.1 * act[:, 0], np.zeros(n)])
+    rewards = -obs[:, 0] ** 2
+    model = EnsembleModel(
+        spaces.Box(-np.inf, np.inf, (3,)),
+        spaces.Box(-1, 1, (1,)),
+        n_members=2,
+        n_elites=2,
+        hidden_sizes=(32, 32),
+        termination_fn=never_terminates,
+        seed=0,
+    )
+    model.fit(obs, act, next_obs, rewards, max_epochs=15)
+    np.testing.assert_array_equal(model.learned_outputs.numpy(), [True, True, False, True])
+    mean, _, var, _ = model.predict(obs[:50], act[:50], return_variance=True)
+    np.testing.assert_array_equal(mean[:, 2], obs[:50, 2])
+    assert np.all(var[:, 2] == 0) and np.all(var[:, :2] > 0)
+    assert model.disagreement(obs[:50], act[:50]).min() > 0  # averaged over the varying outputs only

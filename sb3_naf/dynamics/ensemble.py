@@ -35,6 +35,8 @@ from sb3_naf.dynamics.rewards import ObservationRewardFn, TerminationFn, never_t
 
 #: Version of the dict written by :meth:`EnsembleModel.save`.
 SAVE_FORMAT = 1
+#: The floor of the fitted targets' std: an output whose std in the data is at most this is a constant (not learned).
+CONSTANT_STD = 1e-6
 
 # ---------------------------------------------------------------------------------------------------------------------
 # Terminations as functions of observations, for the envs whose rule can be read off the observation.
@@ -231,7 +233,7 @@ class GaussianEnsembleNetwork(nn.Module):
         return mean, logvar
 
 
-def gaussian_nll(mean: th.Tensor, logvar: th.Tensor, target: th.Tensor) -> th.Tensor:
+def gaussian_nll(mean: th.Tensor, logvar: th.Tensor, target: th.Tensor, learned: th.Tensor | None = None) -> th.Tensor:
     """
     Gaussian negative log-likelihood per member, averaged over the batch and the dimensions, without the constant
     0.5 log(2 pi).
@@ -239,9 +241,13 @@ def gaussian_nll(mean: th.Tensor, logvar: th.Tensor, target: th.Tensor) -> th.Te
     :param mean: (E, B, O)
     :param logvar: (E, B, O)
     :param target: (E, B, O)
+    :param learned: (O,) bool, the output dimensions that count (default: all); the mean is over these
     :return: (E,)
     """
-    return 0.5 * ((mean - target).square() * th.exp(-logvar) + logvar).mean(dim=(1, 2))
+    terms = (mean - target).square() * th.exp(-logvar) + logvar
+    if learned is None:
+        return 0.5 * terms.mean(dim=(1, 2))
+    return 0.5 * terms[..., learned].mean(dim=(1, 2))
 
 
 def _class_path(cls: type) -> str:
@@ -556,9 +562,17 @@ class EnsembleModel(BufferFittedModel):
             self.input_mean = x_all.mean(0).float()
             self.input_std = x_all.std(0, correction=0).clamp_min(1e-6).float()
             self.target_mean = y_all.mean(0).float()
-            self.target_std = y_all.std(0, correction=0).clamp_min(1e-6).float()
+            self.target_std = y_all.std(0, correction=0).clamp_min(CONSTANT_STD).float()
             x_std = self._inputs(x_all[:, : self.state_dim], x_all[:, self.state_dim :])
             y_std = ((y_all - self.target_mean.double()) / self.target_std.double()).float()
+        # Outputs that do not vary in the data (Reacher-v5's target position: its change is 0 in every transition) are
+        # left out of the loss and predicted as their constant. In the loss they had a target of exactly 0, so the NLL
+        # fell without bound as their log-variance went to its floor and past it (the learned bound moves), their
+        # precision grew with it, and their tiny mean errors took over the shared layers' updates: on Reacher-v5 the
+        # fitted ensemble then predicted the change of the joint angles' cos / sin and of the fingertip no better than
+        # "no change" (error / |change| 0.96-0.99 on 2000 held-out random-action steps), benchmarks/results/
+        # ensemble_constant_outputs.md
+        learned = self.learned_outputs
 
         rng = self.np_random
         perm = rng.permutation(n)
@@ -587,7 +601,7 @@ class EnsembleModel(BufferFittedModel):
             for begin in range(0, n_train, self.batch_size):
                 idx = th.as_tensor(order[:, begin : begin + self.batch_size], device=device)
                 mean, logvar = self.network(x_train[idx], None)
-                nll = gaussian_nll(mean, logvar, y_train[idx])
+                nll = gaussian_nll(mean, logvar, y_train[idx], learned)
                 # Each member's loss is its own term: members share no parameters, so the sum trains them
                 # independently; the penalty keeps the learned log-variance bounds tight (PETS).
                 bounds = self.network.max_logvar.sum() - self.network.min_logvar.sum()
@@ -639,15 +653,24 @@ class EnsembleModel(BufferFittedModel):
 
     @th.no_grad()
     def _holdout_mse(self, x: th.Tensor, y: th.Tensor, chunk: int = 10_000) -> np.ndarray:
-        """:return: (E,) MSE of each member's mean on standardised targets"""
+        """:return: (E,) MSE of each member's mean on standardised targets, over the learned outputs"""
         self.network.eval()
+        learned = self.learned_outputs
         total = th.zeros(self.n_members, device=self.device)
         for begin in range(0, len(x), chunk):
             xb, yb = x[begin : begin + chunk], y[begin : begin + chunk]
             mean, _ = self.network(xb.expand(self.n_members, *xb.shape), None)
-            total += (mean - yb).square().sum(dim=(1, 2))
+            total += (mean - yb)[..., learned].square().sum(dim=(1, 2))
         self.network.train()
-        return (total / (len(x) * self.out_dim)).cpu().numpy().astype(np.float64)
+        return (total / (len(x) * int(learned.sum()))).cpu().numpy().astype(np.float64)
+
+    @property
+    def learned_outputs(self) -> th.Tensor:
+        """
+        (out_dim,) bool: the outputs [delta_obs, reward] that vary in the fitted data; the others (std floored at
+        ``CONSTANT_STD``) are predicted as the data's constant, with variance 0. All True before a fit.
+        """
+        return self.target_std > th.tensor(CONSTANT_STD, dtype=self.target_std.dtype)
 
     @staticmethod
     def replay_buffer_arrays(
@@ -728,8 +751,9 @@ class EnsembleModel(BufferFittedModel):
                 th.as_tensor(actions[begin : begin + chunk], device=self.device),
             )
             mean, logvar = self.network(inputs.expand(len(elites), *inputs.shape), elites)
-            means.append((mean.double() * self.target_std.double() + self.target_mean.double()).cpu().numpy())
-            variances.append((th.exp(logvar.double()) * self.target_std.double().square()).cpu().numpy())
+            learned = self.learned_outputs.double()
+            means.append((mean.double() * learned * self.target_std.double() + self.target_mean.double()).cpu().numpy())
+            variances.append((th.exp(logvar.double()) * learned * self.target_std.double().square()).cpu().numpy())
         return np.concatenate(means, axis=1), np.concatenate(variances, axis=1)
 
     def _sample(self, mean: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -784,7 +808,8 @@ class EnsembleModel(BufferFittedModel):
         states, actions = self._check(states, actions)
         mean, _ = self._elite_outputs(states, actions)
         scale = self.target_std[: self.state_dim].double().cpu().numpy()
-        return np.mean(mean[:, :, : self.state_dim].std(axis=0) / scale, axis=1)
+        learned = self.learned_outputs[: self.state_dim].cpu().numpy()  # a constant output has no spread to average in
+        return np.mean(mean[:, :, : self.state_dim][:, :, learned].std(axis=0) / scale[learned], axis=1)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
         """
@@ -813,12 +838,13 @@ class EnsembleModel(BufferFittedModel):
         params = {k: v.detach().double() for k, v in self.network.named_parameters()}
         elites = th.as_tensor(self.elites, device=self.device)
         target_mean, target_std = self.target_mean.double(), self.target_std.double()
+        learned = self.learned_outputs.double()
         n = self.state_dim
 
         def mean_fn(z: th.Tensor) -> th.Tensor:
             inputs = self._inputs(z[:, :n], z[:, n:], th.float64)
             mean, _ = functional_call(self.network, params, (inputs.expand(len(elites), *inputs.shape), elites))
-            out = mean.mean(0) * target_std + target_mean
+            out = mean.mean(0) * learned * target_std + target_mean
             return th.cat([z[:, :n] + out[:, :n], out[:, n:]], dim=1)
 
         return mean_fn
