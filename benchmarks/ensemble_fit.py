@@ -109,17 +109,18 @@ def main() -> None:
                     f"{result['fit_s']:.0f}",
                     row["test"],
                     row["prediction"],
-                    *["–" if np.isnan(v) else f"{v:.2f}" for v in row["error_over_change"]],
+                    *["n/a" if np.isnan(v) else f"{v:.2f}" for v in row["error_over_change"]],
                     f"{row['reward_mae']:.4f}",
                 ]
             )
     table = markdown_table(header, cells)
     with open(os.path.join(args.out, f"{args.tag}.md"), "w") as file:
-        file.write(f"# One-step error of the NN ensemble on {args.env}, per observation dimension\n\n{meta_markdown(meta)}\n\n")
+        file.write(f"# One-step error of the NN ensemble on {args.env}, per observation dimension\n\n")
+        file.write(f"{meta_markdown(meta)}\n\n")
         file.write(
             f"MBPO's ensemble (7 members, 5 elites, 4 x 200, the env's known reward) fitted on {args.samples} random-action "
             f"transitions; error on {args.test_samples} held-out ones, per dimension as RMS error / RMS change of that "
-            "dimension (1.0: no better than predicting no change; '–': a dimension that never changes, Reacher-v5's "
+            "dimension (1.0: no better than predicting no change; 'n/a': a dimension that never changes, Reacher-v5's "
             "target position, dims 4-5). Dims 0-3: cos / sin of the joint angles, 6-7: joint velocities, 8-9: "
             "fingertip - target.\n\n"
         )
