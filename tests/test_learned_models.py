@@ -330,3 +330,41 @@ def test_epsilon_adapts_on_the_predicted_gain_since_the_last_measured_controller
     for predicted, steps in groups:
         assert predicted == pytest.approx(sum(steps), rel=1e-12, abs=1e-12)
     assert callback.n_adjust_skipped == 0
+
+
+@pytest.mark.parametrize("kind", ["tvlg", "ensemble"])
+def test_same_seed_same_buffers_with_each_learned_model(kind: str) -> None:
+    """NAF + ImR on a learned model: the same seed gives the same real and imagined rows (fits, rollouts, noise), another
+    seed other ones."""
+    from sb3_naf.dynamics import EnsembleModel
+
+    def buffers(seed: int) -> dict[str, np.ndarray]:
+        model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=seed, **small(), **paper_schedule(1, 3))
+        callbacks: list = []
+        if kind == "tvlg":
+            dynamics = TVLGModel.from_env(gym.make(LINEAR_QUADRATIC_ID))
+            callbacks.append(LearnedILQGCallback(dynamics, ilqg_fraction=0.5, refit_every=2))
+            kwargs: dict = {}
+        else:
+            dynamics = EnsembleModel.from_env(
+                model.get_env(), n_members=3, n_elites=2, hidden_sizes=(16,), termination_fn=lambda x: np.zeros(len(x), bool)
+            )
+            kwargs = {"model_train_freq": 50}
+        callbacks.append(ImaginationRolloutCallback(dynamics, rollout_length=3, n_rollouts=4, rollout_freq=5, **kwargs))
+        model.learn(160, callback=callbacks)
+        buffer = model.replay_buffer
+        n, k = buffer.size(), buffer.imagined_size()
+        assert k > 0
+        return {
+            "obs": buffer.observations[:n].copy(),
+            "actions": buffer.actions[:n].copy(),
+            "imagined_obs": buffer.imagined_observations[:k].copy(),
+            "imagined_next_obs": buffer.imagined_next_observations[:k].copy(),
+            "imagined_actions": buffer.imagined_actions[:k].copy(),
+            "imagined_rewards": buffer.imagined_rewards[:k].copy(),
+        }
+
+    first, second, other = buffers(0), buffers(0), buffers(1)
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+    assert not np.array_equal(first["imagined_next_obs"][:10], other["imagined_next_obs"][:10])
