@@ -12,6 +12,7 @@ Writes ``results/<tag>.json`` (every diagnosed batch), ``<tag>.md`` (a table per
 
     python benchmarks/model_error.py --env Reacher-v5 --model ensemble --samples 10000
     python benchmarks/model_error.py --env sb3_naf/Peg-v0 --model tvlg --samples 4000 --eval-every 500
+    python benchmarks/model_error.py --model oracle --spread-tau --rollout-length 3   # Reacher-v5's simulator as a model
 """
 
 import argparse
@@ -32,6 +33,53 @@ from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown
 from learning import build_experiment, evaluate, make_eval_env
 
 
+def reacher_oracle() -> Any:
+    """
+    Reacher-v5's simulator behind the learned-model interface (``--model oracle``): a :class:`BufferFittedModel` that
+    "predicts" from observations by setting a private env to the state they encode (joint angles by atan2 of their
+    cos / sin, velocities, target) and stepping it. Nothing is learned: the learned-model path of imagination with a
+    model as good as the simulator, which separates what model error costs from what the path itself does. (Beyond
+    +-pi the elbow's cos / sin do not say on which side of its +-3 rad limit it is: there, about 1 step in 100 under
+    random actions, the oracle steps from the wrong side, as any model of these observations must guess.)
+    """
+    import gymnasium as gym
+
+    from sb3_naf.dynamics.base import BufferFittedModel, StepResult
+
+    class ReacherOracle(BufferFittedModel):
+        is_fitted = True
+        user_seeded = True
+
+        def __init__(self) -> None:
+            self.env = gym.make("Reacher-v5").unwrapped
+            self.env.reset(seed=0)
+            self.state_dim = self.tangent_dim = 10
+            self.action_dim = 2
+            self.action_low, self.action_high = self.env.action_space.low, self.env.action_space.high
+
+        def seed(self, seed: int | None = None) -> None:
+            pass
+
+        def fit_replay_buffer(self, buffer: Any, **fit_kwargs: Any) -> dict[str, Any]:
+            return {}
+
+        def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
+            next_obs, rewards = np.empty_like(states, dtype=np.float64), np.empty(len(states))
+            for i, (obs, action) in enumerate(zip(states, actions, strict=True)):
+                qpos = np.concatenate([np.arctan2(obs[2:4], obs[0:2]), obs[4:6]])
+                self.env.set_state(qpos, np.concatenate([obs[6:8], np.zeros(2)]))
+                next_obs[i], rewards[i], _, _, _ = self.env.step(np.clip(action, self.action_low, self.action_high))
+            return StepResult(next_obs, rewards, np.zeros(len(states), dtype=bool))
+
+        def linearize(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            raise NotImplementedError
+
+        def reward_expansion(self, states: np.ndarray, actions: np.ndarray) -> Any:
+            raise NotImplementedError
+
+    return ReacherOracle()
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """One diagnosed run. :return: the diagnostics, the evaluations and the run's settings"""
     import gymnasium as gym
@@ -47,8 +95,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     model = experiment.model
     callbacks: list[Any] = list(experiment.callbacks)
     if args.model == "ensemble":
-        dynamics: Any = EnsembleModel.from_env(gym.make(args.env), reward_fn="known" if args.known_reward else None)
+        dynamics: Any = EnsembleModel.from_env(
+            gym.make(args.env), reward_fn="known" if args.known_reward else None, deterministic=args.mean_prediction
+        )
         kwargs: dict[str, Any] = {"model_train_freq": args.model_train_freq}
+    elif args.model == "oracle":
+        if args.env != "Reacher-v5":
+            raise ValueError("--model oracle exists for Reacher-v5 only")
+        dynamics, kwargs = reacher_oracle(), {"model_train_freq": args.model_train_freq}
     else:
         dynamics = TVLGModel.from_env(gym.make(args.env))
         callbacks.append(LearnedILQGCallback(dynamics, ilqg_fraction=0.0, refit_every=5, store_episodes=10))
@@ -171,12 +225,13 @@ def plot(result: dict[str, Any], path: str, title: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Reacher-v5")
-    parser.add_argument("--model", choices=("ensemble", "tvlg"), default="ensemble")
+    parser.add_argument("--model", choices=("ensemble", "tvlg", "oracle"), default="ensemble")
     parser.add_argument("--samples", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rollout-length", type=int, default=10)
     parser.add_argument("--spread-tau", action="store_true", help="paper_schedule(tau=0.005): the tau / (1 + l) rows")
     parser.add_argument("--known-reward", action="store_true", help="ensemble: the env's reward of predicted steps")
+    parser.add_argument("--mean-prediction", action="store_true", help="ensemble: the elites' mean, not a sample")
     parser.add_argument("--model-train-freq", type=int, default=1000, help="ensemble refits (acceleration.py: 1000)")
     parser.add_argument("--model-error-freq", type=int, default=1)
     parser.add_argument("--target-freq", type=int, default=250)

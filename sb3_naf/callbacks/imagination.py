@@ -76,7 +76,9 @@ class ImaginationRolloutCallback(BaseCallback):
     logged apart: ``imagination/transitions``, ``imagination/rollouts``, ``imagination/reward_mean`` (last batch),
     ``imagination/terminations``, ``imagination/size``, ``imagination/real_sampled``, ``imagination/imagined_sampled``
     (rows the algorithm's minibatches took from each part), ``imagination/gradient_steps`` (of the next ``train()``
-    call), ``imagination/active``, ``imagination/rollout_time_s`` and ``model/fit_time_s`` (wall seconds so far).
+    call), ``imagination/active``, ``imagination/rollout_time_s`` (wall seconds so far). A learned model's refits
+    are logged under ``model/``: ``model/fits``, ``model/fit_time_s`` (wall seconds so far), ``model/validation_error``
+    and the fit's own statistics (``EnsembleModel``: ``model/epochs``, ``model/train_nll``, ``model/n_train``, ...).
 
     Resume: :meth:`save` / :meth:`load` carry what the callback accumulates; with ``model.save``,
     ``save_replay_buffer`` and ``learn(..., reset_num_timesteps=False)`` a resumed run goes on as an uninterrupted one
@@ -106,7 +108,7 @@ class ImaginationRolloutCallback(BaseCallback):
         as a truncation; logged ``imagination/cut_by_disagreement``); None: rollouts run their length
     :param max_validation_error: a :class:`~sb3_naf.dynamics.BufferFittedModel` is checked after each refit on the
         last ``validation_size`` real transitions: the RMS error of its mean one-step prediction, in units of the real
-        observations' std (``imagination/validation_error``; no simulator needed). While it exceeds this bound, no
+        observations' std (``model/validation_error``; no simulator needed). While it exceeds this bound, no
         rollouts are made until the next refit (``imagination/paused_batches``): one bad refit of the ensemble made
         NAF's value targets diverge on Reacher-v5 (benchmarks/results/model_error_ensemble_Reacher-v5.md). None: no check
     :param validation_size: real transitions of that check
@@ -451,21 +453,21 @@ class ImaginationRolloutCallback(BaseCallback):
         return True
 
     def fit_dynamics(self) -> dict[str, Any]:
-        """Refit a learned model on the real buffer (``fit_replay_buffer``); logs ``imagination/model_*``."""
+        """Refit a learned model on the real buffer (``fit_replay_buffer``); logs the fit's statistics as ``model/*``."""
         assert isinstance(self.dynamics, BufferFittedModel)
         start = time.perf_counter()
         stats = self.dynamics.fit_replay_buffer(self.algo.replay_buffer, **self.model_train_kwargs)
         self.fit_seconds += time.perf_counter() - start
         self._steps_since_fit = 0
         self.n_model_fits += 1
-        self.logger.record("imagination/model_fits", self.n_model_fits)
+        self.logger.record("model/fits", self.n_model_fits)
         self.logger.record("model/fit_time_s", self.fit_seconds)
         if self.max_validation_error is not None:
             self.validation_error = self.validate()
-            self.logger.record("imagination/validation_error", self.validation_error)
+            self.logger.record("model/validation_error", self.validation_error)
         for key, value in (stats or {}).items():
             if np.isscalar(value):
-                self.logger.record(f"imagination/model_{key}", value)
+                self.logger.record(f"model/{key}", value)
         return stats
 
     def validate(self) -> float:

@@ -307,7 +307,7 @@ class BufferFittedModel(LearnedDynamicsModel):
 
         :param buffer: the algorithm's ``replay_buffer``
         :param fit_kwargs: the callback's ``model_train_kwargs``
-        :return: scalar statistics of the fit, logged under ``imagination/model_<key>``
+        :return: scalar statistics of the fit, logged under ``model/<key>``
         """
 
 
