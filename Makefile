@@ -7,12 +7,12 @@ PIP := $(VENV)/bin/pip
 STAMP := $(VENV)/.sb3_naf-installed
 # CPU wheel of PyTorch first (an unpinned `torch` would pull a multi-GB CUDA build), then the package.
 TORCH_SPEC ?= torch==2.13.0
-EXTRAS ?= tests,robotics,plots,zoo
+EXTRAS ?= tests,robotics,plots,zoo,docs
 # e.g. make demo DEMO_ARGS="--timesteps 5000"
 DEMO_ARGS ?=
 export MUJOCO_GL ?= egl
 
-.PHONY: install demo test test-expensive lint format type benchmarks report clean
+.PHONY: install demo test test-expensive lint format type docs benchmarks report clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -42,6 +42,10 @@ format: $(STAMP)
 
 type: $(STAMP)
 	$(VENV)/bin/mypy
+
+# docs/_build/html: the documentation site (Sphinx, MyST, furo), every warning an error
+docs: $(STAMP)
+	$(VENV)/bin/sphinx-build -W --keep-going -b html docs docs/_build/html
 
 benchmarks: $(STAMP)
 	$(PY) benchmarks/throughput.py

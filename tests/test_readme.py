@@ -5,11 +5,13 @@ Every ```python block of README.md runs here, one test per block (its id names t
 (a fresh namespace) in a temporary working directory, so that a README example cannot break unnoticed. A block that
 raises fails its test.
 
-Budgets are shrunk by one mechanism (also stated in the README's Development section): every budget is divided by
-:data:`SHRINK`. Every integer literal >= 1000 in a block (``total_timesteps``, ``learn(30_000)``, ``precision_start``,
-``buffer_size``, ...) is replaced by ``value // SHRINK`` before the block runs, and ``learn()`` without
-``total_timesteps`` trains for its default budget divided by :data:`SHRINK` (this test divides the packaged zoo table
-and the fallback the same way). Nothing else in a block changes: episodes, horizons and evaluations run as written.
+Budgets are shrunk by one mechanism (also stated in the README's Development section and in
+``docs/guide/development.md``): every budget is divided by :data:`SHRINK`. Every integer literal >= 1000 in a block
+(``total_timesteps``, ``learn(30_000)``, ``precision_start``, ``buffer_size``, ...) is replaced by
+``value // SHRINK`` before the block runs, and ``learn()`` without ``total_timesteps`` trains for its default budget
+divided by :data:`SHRINK` (this test divides the packaged zoo table and the fallback the same way). Nothing else in a
+block changes: episodes, horizons and evaluations run as written. ``tests/test_docs.py`` runs the blocks of the pages
+under ``docs/`` with the same helpers (:func:`python_blocks`, :func:`run_block`).
 """
 
 import ast
@@ -79,12 +81,21 @@ class ShrinkBudgets(ast.NodeTransformer):
         return node
 
 
-def shrunk(block: Block) -> object:
-    """The block compiled with shrunk budgets, with README.md's own line numbers in tracebacks."""
-    tree = ast.parse(block.code, filename=str(README))
+def shrunk(block: Block, path: pathlib.Path = README) -> object:
+    """The block compiled with shrunk budgets, with its file's own line numbers in tracebacks."""
+    tree = ast.parse(block.code, filename=str(path))
     ast.increment_lineno(tree, block.line - 1)
     tree = ast.fix_missing_locations(ShrinkBudgets().visit(tree))
-    return compile(tree, str(README), "exec")
+    return compile(tree, str(path), "exec")
+
+
+def run_block(block: Block, path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, tmp_path: pathlib.Path) -> None:
+    """Run one block on its own (a fresh namespace) in ``tmp_path``, with every budget divided by :data:`SHRINK`."""
+    monkeypatch.chdir(tmp_path)
+    for env_id, steps in zoo_defaults.NAF_N_TIMESTEPS.items():
+        monkeypatch.setitem(zoo_defaults.NAF_N_TIMESTEPS, env_id, steps // SHRINK)
+    monkeypatch.setattr(zoo_defaults, "FALLBACK_TOTAL_TIMESTEPS", zoo_defaults.FALLBACK_TOTAL_TIMESTEPS // SHRINK)
+    exec(shrunk(block, path), {"__name__": "__readme__"})
 
 
 BLOCKS = python_blocks(README.read_text(encoding="utf-8"))
@@ -106,18 +117,14 @@ def test_shrink_budgets():
 
 @pytest.mark.parametrize("block", BLOCKS, ids=block_ids(BLOCKS))
 def test_readme_block_runs(block, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    for env_id, steps in zoo_defaults.NAF_N_TIMESTEPS.items():
-        monkeypatch.setitem(zoo_defaults.NAF_N_TIMESTEPS, env_id, steps // SHRINK)
-    monkeypatch.setattr(zoo_defaults, "FALLBACK_TOTAL_TIMESTEPS", zoo_defaults.FALLBACK_TOTAL_TIMESTEPS // SHRINK)
-    exec(shrunk(block), {"__name__": "__readme__"})
+    run_block(block, README, monkeypatch, tmp_path)
 
 
 # --- the mu penalty as documented -----------------------------------------------------------------------------------
 
 #: The formula every doc states, exactly as ``mu_saturation_penalty`` computes it (sum over action dimensions,
-#: mean over the batch), in the README's notation and in the docstrings' ASCII one.
-MU_PENALTY_README = "mu_penalty_coef · mean over the batch of Σ_i relu(|z_i| − threshold)²"  # noqa: RUF001 (as written)
+#: mean over the batch), in the docs pages' notation and in the docstrings' ASCII one.
+MU_PENALTY_DOCS = "mu_penalty_coef · mean over the batch of Σ_i relu(|z_i| − threshold)²"  # noqa: RUF001 (as written)
 MU_PENALTY_DOCSTRING = "mu_penalty_coef * mean over the batch of sum_i relu(|z_i| - threshold)^2"
 
 
@@ -142,14 +149,15 @@ def test_mu_penalty_scales_with_the_saturated_dimensions(n_saturated):
 @pytest.mark.parametrize(
     "path, formula",
     [
-        ("README.md", MU_PENALTY_README),
+        ("docs/guide/naf.md", MU_PENALTY_DOCS),
+        ("docs/modules/naf.md", MU_PENALTY_DOCS),
         ("sb3_naf/naf/naf.py", MU_PENALTY_DOCSTRING),
         ("sb3_naf/common/naf_math.py", MU_PENALTY_DOCSTRING.removeprefix("mu_penalty_coef * ")),
     ],
 )
 def test_docs_state_the_mu_penalty_formula(path, formula):
     text = " ".join((ROOT / path).read_text(encoding="utf-8").split())  # docstring lines joined
-    text = text.replace(' """ ', " ").replace(" # ", " ")
+    text = text.replace(' """ ', " ").replace(" # ", " ").replace("\\|", "|")  # (a Markdown table escapes |)
     assert formula in text
     # The old wording said "mean" for what is a sum over the action dimensions
     assert "mean(relu(" not in text
@@ -163,7 +171,17 @@ def test_docs_state_the_mu_penalty_formula(path, formula):
 DOC_REFERENCES = re.compile(r"benchmarks/([a-z_]+)\.py|python -m (sb3_naf(?:\.[a-z_]+)+)")
 
 
-@pytest.mark.parametrize("path", ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "sb3_naf").rglob("*.py"))])
+#: the hand-written docs pages (``docs/results/`` is a copy of ``benchmarks/results/`` made by the docs build)
+DOCS_PAGES = sorted(
+    str(p.relative_to(ROOT))
+    for p in (ROOT / "docs").rglob("*.md")
+    if not p.relative_to(ROOT / "docs").parts[0].startswith(("_", "results"))
+)
+
+
+@pytest.mark.parametrize(
+    "path", ["README.md", *DOCS_PAGES, *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "sb3_naf").rglob("*.py"))]
+)
 def test_docs_name_only_scripts_and_modules_that_exist(path):
     """Every benchmark script and ``python -m`` entry point the docs name is in the repository."""
     text = (ROOT / path).read_text(encoding="utf-8")

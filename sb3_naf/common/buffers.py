@@ -139,9 +139,9 @@ class ImaginationReplayBuffer(ReplayBuffer):
         """
         Write a batch of imagined transitions in one vectorised call (oldest imagined rows are overwritten first).
 
-        :param observations: (B, *obs_shape) raw observations
-        :param next_observations: (B, *obs_shape)
-        :param actions: (B, *action_shape) actions scaled to [-1, 1], as SB3 stores them
+        :param observations: ``(B, *obs_shape)`` raw observations
+        :param next_observations: ``(B, *obs_shape)``
+        :param actions: ``(B, *action_shape)`` actions scaled to [-1, 1], as SB3 stores them
         :param rewards: (B,) raw rewards
         :param terminated: (B,) true terminations (the only ``dones`` the target masks)
         :param truncated: (B,) rollouts cut off after this step (bootstrapped; kept for accounting)

@@ -174,8 +174,8 @@ class ILQG:
     :param mu_min: smallest non-zero mu
     :param mu_max: above it the backward pass (or line search) gives up
     :param alphas: (B,) line-search step sizes, all rolled out in one batch
-    :param tol_improvement: converged when an accepted improvement is below tol_improvement * max(1, |total reward|)
-    :param tol_gradient: converged when mean_t max_i |k_t,i| / (|u_t,i| + 1) < tol_gradient (with mu < 1e-5)
+    :param tol_improvement: converged when an accepted improvement is below ``tol_improvement * max(1, |total reward|)``
+    :param tol_gradient: converged when ``mean_t max_i |k_t,i| / (|u_t,i| + 1) < tol_gradient`` (with mu < 1e-5)
     :param min_improvement_ratio: a step is acceptable when actual / expected improvement exceeds this (and actual > 0)
     :param final_mu: regularisation of the final backward pass that gives the returned k, K, Quu (raised by the
         schedule while Q_uu - mu I is not negative definite); ``None``: the solver's mu at exit

@@ -307,7 +307,7 @@ class KLConstrainedILQG:
     :param eta_init: first multiplier tried (afterwards each search starts from the last accepted eta)
     :param eta_min: smallest eta; KL <= epsilon there means the constraint is inactive
     :param eta_max: largest eta; no negative-definite Q~_uu there is a failure
-    :param kl_tolerance: accept |KL - epsilon| <= kl_tolerance * epsilon, in (0, 1)
+    :param kl_tolerance: accept ``|KL - epsilon| <= kl_tolerance * epsilon``, in (0, 1)
     :param max_eta_iterations: backward passes per search
     :param epsilon_min: lower bound of :meth:`adjust_epsilon` (``None``: epsilon / 100)
     :param epsilon_max: upper bound of :meth:`adjust_epsilon` (``None``: 10 epsilon; ``np.inf`` for none)
@@ -482,7 +482,7 @@ class KLConstrainedILQG:
         b. for a given eta, the maximum-entropy backward pass on r~ = r / eta + log p_bar (:meth:`_backward`);
            Q~_uu not negative definite at some t means eta is too small;
         c. forward pass of the new controller and its KL to p_bar, summed over t;
-        d. dual search on eta until |KL - epsilon| <= kl_tolerance * epsilon (KL decreases with eta): a secant step on
+        d. dual search on eta until ``|KL - epsilon| <= kl_tolerance * epsilon`` (KL decreases with eta): a secant step on
            log KL against log eta through the last two feasible points (one point: the large-eta model KL ~ eta^-2),
            kept inside the bracket [eta too small, eta too large] with a geometric bisection as the fallback; an
            infeasible eta is multiplied by 10 until a bracket exists;
@@ -658,7 +658,7 @@ class KLConstrainedILQG:
         previous_predicted: float | None = None,
     ) -> float:
         """
-        Adaptive step size from predicted and actual improvement (Levine & Abbeel 2014; rewards are maximised):
+        Adaptive step size from predicted and actual improvement (Levine & Abbeel 2014; rewards are maximised)::
 
             predicted = predicted_new - previous_predicted     (the model's estimate, e.g. ``result.expected_reward -
                                                                 result.previous_expected_reward``)

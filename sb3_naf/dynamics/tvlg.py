@@ -769,7 +769,7 @@ class TVLGModel(LearnedDynamicsModel):
     # The DynamicsModel view: states [x, t]
     def states_from_observations(self, observations: np.ndarray, time_steps: np.ndarray) -> np.ndarray:
         """
-        :param observations: (B, obs_dim) (or (B, *obs_shape), flattened)
+        :param observations: (B, obs_dim) (or ``(B, *obs_shape)``, flattened)
         :param time_steps: (B,) each observation's step index in its episode
         :return: (B, obs_dim + 1) states [x, t]
         """
@@ -891,7 +891,7 @@ class TVLGModel(LearnedDynamicsModel):
     def reward_expansion(self, states: np.ndarray, actions: np.ndarray) -> RewardExpansion:
         """
         Quadratic expansion of r_t(x, u) = r(x, u, F_t z + f_t) (the mean transition): exact for the quadratic reward
-        model; for a ``reward_fn``, central finite differences with steps 1e-4 max(1, |z_i|), batched (1 + 2 p^2
+        model; for a ``reward_fn``, central finite differences with steps ``1e-4 max(1, |z_i|)``, batched (1 + 2 p^2
         evaluations per point, p = dx + du, in calls of at most about 65536 rows).
 
         :param states: (T', obs_dim + 1)
@@ -946,7 +946,7 @@ class TVLGModel(LearnedDynamicsModel):
         ``terminated=False`` (a truncation; a start at t >= T has no valid step).
 
         :param starts: ``m`` start points (observations and time_steps are used)
-        :param policy: (obs (k, *obs_shape), rollout indices (k,)) -> actions (k, action_dim) in env units
+        :param policy: (obs ``(k, *obs_shape)``, rollout indices (k,)) -> actions (k, action_dim) in env units
         :param length: l, the rollout length
         :return: the rollouts, arrays of shape (m, l, ...)
         """
