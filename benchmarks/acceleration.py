@@ -91,6 +91,7 @@ VARIANTS = (
     "naf_imr_ensemble_tau_l3",
     "naf_imr_ensemble_known_tau_l3",
     "naf_imr_ensemble_known_mean_tau_l3",
+    "naf_imr_ensemble_known_mean_tau",
 )
 LABELS = {
     "naf": "NAF",
@@ -120,6 +121,7 @@ LABELS = {
     "naf_imr_ensemble_tau_l3": "NAF + ImR (ensemble, l = 3), target rate per real step",
     "naf_imr_ensemble_known_tau_l3": "NAF + ImR (ensemble, known reward, l = 3), target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3": "NAF + ImR (ensemble mean, known reward, l = 3), target rate per real step",
+    "naf_imr_ensemble_known_mean_tau": "NAF + ImR (ensemble mean, known reward), target rate per real step",
 }
 
 

@@ -149,6 +149,19 @@ def test_learn_without_budget_uses_the_default(monkeypatch):
     assert NAF("MlpPolicy", SpaceEnv(), **TINY).learn(progress_bar=False).num_timesteps == 40
 
 
+def test_learn_without_budget_says_what_it_runs(monkeypatch, capsys):
+    from sb3_naf.common import zoo_defaults
+
+    monkeypatch.setitem(zoo_defaults.NAF_N_TIMESTEPS, "Pendulum-v1", 50)
+    NAF("Pendulum-v1", **TINY).learn(progress_bar=False)
+    out = capsys.readouterr().out
+    assert "NAF: 50 env steps on Pendulum-v1 (zoo_configs/naf.yml's n_timesteps" in out
+    assert f"{TINY.get('gradient_steps', 5)} gradient steps per env step" in out
+    NAF("MlpPolicy", "Pendulum-v1", **TINY).learn(progress_bar=False)  # SB3's form, verbose=0: silent
+    NAF("Pendulum-v1", **TINY).learn(30, progress_bar=False)  # a budget given: nothing to say
+    assert "NAF:" not in capsys.readouterr().out
+
+
 # --- progress bar ---------------------------------------------------------------------------------------------------
 
 

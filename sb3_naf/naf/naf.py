@@ -543,6 +543,35 @@ class NAF(OffPolicyAlgorithm):
         spec = self.env.get_attr("spec", indices=[0])[0]
         return zoo_defaults.default_total_timesteps(spec.id if spec is not None else None)
 
+    def _announce_default_budget(self, total_timesteps: int) -> None:
+        """
+        ``learn()`` without a budget says what it runs, in the literal form ``NAF(env)`` or with ``verbose >= 1`` (to
+        stdout, also when it is not a terminal): the budget and where it comes from, the updates per env step and
+        torch's threads. A known env id brings the budget of ``zoo_configs/naf.yml`` only, not the rest of its entry.
+        """
+        if self.verbose == 0 and not self.literal_form:
+            return
+        assert self.env is not None
+        spec = self.env.get_attr("spec", indices=[0])[0]
+        env_id = spec.id if spec is not None else None
+        source = (
+            "zoo_configs/naf.yml's n_timesteps"
+            if env_id in zoo_defaults.NAF_N_TIMESTEPS
+            else f"the fallback for envs without a zoo entry ({zoo_defaults.FALLBACK_TOTAL_TIMESTEPS})"
+        )
+        threads = th.get_num_threads()
+        advice = (
+            f"; torch uses {threads} threads: torch.set_num_threads(1) is often faster for networks this small"
+            if threads > 1
+            else ""
+        )
+        print(
+            f"NAF: {total_timesteps} env steps on {env_id or type(self.env).__name__} ({source}; only the budget, "
+            f"not the zoo entry's other hyperparameters), {self.gradient_steps} gradient steps per env step{advice}. "
+            "Pass total_timesteps to learn() to change it.",
+            flush=True,
+        )
+
     def learn(
         self: SelfNAF,
         total_timesteps: int | None = None,
@@ -566,6 +595,7 @@ class NAF(OffPolicyAlgorithm):
         """
         if total_timesteps is None:
             total_timesteps = self.default_total_timesteps()
+            self._announce_default_budget(total_timesteps)
         if progress_bar is None:
             progress_bar = self.literal_form and _progress_bar_available()
         return super().learn(
