@@ -92,6 +92,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_tau_l3",
     "naf_imr_ensemble_known_mean_tau_l3",
     "naf_imr_ensemble_known_mean_tau",
+    "naf_imr_ensemble_known_mean_tau_l3_stop40",
 )
 LABELS = {
     "naf": "NAF",
@@ -122,6 +123,8 @@ LABELS = {
     "naf_imr_ensemble_known_tau_l3": "NAF + ImR (ensemble, known reward, l = 3), target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3": "NAF + ImR (ensemble mean, known reward, l = 3), target rate per real step",
     "naf_imr_ensemble_known_mean_tau": "NAF + ImR (ensemble mean, known reward), target rate per real step",
+    "naf_imr_ensemble_known_mean_tau_l3_stop40": "NAF + ImR (ensemble mean, known reward, l = 3, off after 40 episodes), "
+    "target rate per real step",
 }
 
 
