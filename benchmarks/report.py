@@ -251,8 +251,8 @@ DIFFERENCES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
         "1e-6 I, which biased F on low-variance states), and the default Normal-inverse-Wishart prior is one global "
         'Gaussian over the pooled transitions (Levine & Abbeel 2014 use a GMM; `prior="gmm"` is available).',
         (
-            ("sb3_naf/dynamics/tvlg.py", "The ridge is relative to each input's variance"),
-            ("sb3_naf/dynamics/tvlg.py", 'prior: str | None = "global"'),
+            ("sb3_naf/dynamics/tvlg/gaussian.py", "The ridge is relative to each input's variance"),
+            ("sb3_naf/dynamics/tvlg/model.py", 'prior: str | None = "global"'),
         ),
     ),
     (
