@@ -17,7 +17,8 @@ Variants (``--variants``):
   reward of predicted steps (``EnsembleModel(reward_fn="known")``), with imagination paused after a refit whose
   one-step validation error exceeds ``VALIDATION_BOUND`` (``max_validation_error``), with the target rate spread
   over the 1 + l updates of a real step (``_tau``), with the elites' mean prediction instead of a random elite's
-  sample (``_mean``: ``EnsembleModel(deterministic=True)``), and with l = N (``_l<N>``)
+  sample (``_mean``: ``EnsembleModel(deterministic=True)``), with l = N (``_l<N>``), with imagination off after N real
+  episodes (``_stop<N>``), and with an imagined store that holds only the rows of one refit period (``_fresh``)
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
 - ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
@@ -93,6 +94,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_mean_tau_l3",
     "naf_imr_ensemble_known_mean_tau",
     "naf_imr_ensemble_known_mean_tau_l3_stop40",
+    "naf_imr_ensemble_known_mean_tau_l3_fresh",
 )
 LABELS = {
     "naf": "NAF",
@@ -103,14 +105,14 @@ LABELS = {
     "naf_imr_mpc0.5_tau": "NAF + ImR (true) + MPC-0.5, target rate per real step",
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
     "naf_imr_mpc1_tau": "NAF + ImR (true) + MPC-1, target rate per real step",
-    "naf_imr_ensemble": "NAF + ImR (ensemble)",
+    "naf_imr_ensemble": "NAF + ImR (ensemble; fitted before b06c1f0, the constant target in its loss)",
     "td3_imr": "TD3 + ImR (true)",
     "naf_imr_tvlg": "NAF + ImR (TVLG)",
     "naf_ilqg0.5": "NAF + iLQG-0.5 (TVLG)",
     "naf_imr_tvlg_ilqg0.5": "NAF + ImR + iLQG-0.5 (TVLG)",
     "naf_imr_tvlg_tau": "NAF + ImR (TVLG), target rate per real step",
     "naf_imr_tvlg_ilqg0.5_tau": "NAF + ImR + iLQG-0.5 (TVLG), target rate per real step",
-    "naf_imr_ensemble_tau": "NAF + ImR (ensemble), target rate per real step",
+    "naf_imr_ensemble_tau": "NAF + ImR (ensemble; fitted before b06c1f0), target rate per real step",
     "naf_imr_tvlg_tau_l1": "NAF + ImR (TVLG, l = 1), target rate per real step",
     "naf_imr_tvlg_tau_l3": "NAF + ImR (TVLG, l = 3), target rate per real step",
     "naf_imr_tvlg_tau_stop30": "NAF + ImR (TVLG, off after 30 episodes), target rate per real step",
@@ -125,6 +127,8 @@ LABELS = {
     "naf_imr_ensemble_known_mean_tau": "NAF + ImR (ensemble mean, known reward), target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3_stop40": "NAF + ImR (ensemble mean, known reward, l = 3, off after 40 episodes), "
     "target rate per real step",
+    "naf_imr_ensemble_known_mean_tau_l3_fresh": "NAF + ImR (ensemble mean, known reward, l = 3, imagined store of one refit "
+    "period), target rate per real step",
 }
 
 
@@ -180,7 +184,10 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     algo, dynamics, fraction, ilqg_fraction = parse(variant)
     tau = 0.005 if "tau" in variant.split("_") else None  # NAF's and TD3's default tau
     length = rollout_length(variant, args.rollout_length)
-    overrides = paper_schedule(1, length, tau=tau) if dynamics else {}
+    # _fresh: an imagined store of the rows one refit period makes (l rollouts of l steps every l real steps, refits
+    # every 1000): rows of an earlier, worse fit of the model are overwritten instead of sampled for the whole run
+    store = {"imagined_buffer_size": 1000 * length} if "fresh" in variant.split("_") else {}
+    overrides = paper_schedule(1, length, tau=tau, **store) if dynamics else {}
     experiment = build_experiment(algo, env_id, seed, **overrides)
     model = experiment.model
     callbacks: list[Any] = list(experiment.callbacks)  # the file's callback: entries (none in the packaged files)
