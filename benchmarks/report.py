@@ -222,7 +222,7 @@ DIFFERENCES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
         "in the paper) use 1 + l updates per real step.",
         (
             ("sb3_naf/common/schedule.py", "return real_updates * (1 + self.imagined_per_real)"),
-            ("benchmarks/acceleration.py", "paper_schedule(1, length, tau=tau)"),
+            ("benchmarks/acceleration.py", "paper_schedule(1, length, tau=tau, **store)"),
         ),
     ),
     (
