@@ -26,6 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from acceleration import first_reaching, load_runs, run_path  # the same run files, rows and threshold rule
 from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
 from runner import add_arguments as add_runner_arguments
 from runner import run_grid
@@ -33,10 +34,6 @@ from runner import run_grid
 FIELDS = ["samples", "eval_mean", "eval_std", "imagined", "wall_s", "fit_s", "rollout_s"]
 VARIANTS = ("sac", "sac_mbpo")
 LABELS = {"sac": "SAC", "sac_mbpo": "SAC + MBPO recipe (ensemble imagination)"}
-
-
-def run_path(run_dir: str, env_id: str, variant: str, seed: int) -> str:
-    return os.path.join(run_dir, f"{env_id.replace('/', '_')}_{variant}_seed{seed}.csv")
 
 
 def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path: str) -> str:
@@ -92,31 +89,13 @@ def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path
     return path
 
 
-def load_runs(run_dir: str, env_id: str, seeds: list[int]) -> dict[str, list[list[dict[str, float]]]]:
-    runs: dict[str, list[list[dict[str, float]]]] = {}
-    for variant in VARIANTS:
-        for seed in seeds:
-            path = run_path(run_dir, env_id, variant, seed)
-            if os.path.exists(path):
-                with open(path) as file:
-                    rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(file)]
-                if rows:
-                    runs.setdefault(variant, []).append(rows)
-    return runs
-
-
-def first_reaching(rows: list[dict[str, float]], threshold: float) -> float:
-    """Real steps at the first evaluation with a return >= threshold (nan if none)."""
-    return next((row["samples"] for row in rows if row["eval_mean"] >= threshold), float("nan"))
-
-
 def aggregate(args: argparse.Namespace, run_dir: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = load_runs(run_dir, args.env, args.seeds)
+    runs = load_runs(run_dir, args.env, list(VARIANTS), args.seeds)
     base = runs.get("sac")
     # SAC's threshold: within 5% of its mean best return, as benchmarks/acceleration.py's plain-NAF threshold
     threshold = float(np.mean([max(r["eval_mean"] for r in rows) for rows in base])) if base else float("nan")
