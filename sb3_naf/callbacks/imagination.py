@@ -3,9 +3,11 @@ Imagination rollouts (the paper's Algorithm 2): short closed-loop rollouts of th
 noise, from states of the most recent real episodes, simulated by a dynamics model and written into the imagined part
 of an :class:`~sb3_naf.common.buffers.ImaginationReplayBuffer`. The algorithm trains on them through its own
 ``train()``, so NAF, TD3, SAC and DDPG all work.
+
+Beside this module: ``imagination_checks`` (what the callback refuses), ``imagination_policy`` (the rollouts' policy
+and noise), ``imagination_guards`` (disagreement cut-off, validation check), ``imagination_diagnostics`` (model error).
 """
 
-import copy
 import os
 import pickle
 import time
@@ -14,14 +16,21 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from sb3_naf.callbacks.diagnostics import bellman_targets, rollout_errors
+from sb3_naf.callbacks.imagination_checks import (
+    check_algorithm,
+    check_arguments,
+    check_dynamics,
+    check_env,
+    check_guard_arguments,
+    check_schedule,
+)
+from sb3_naf.callbacks.imagination_diagnostics import record_model_errors, record_targets, true_simulator
+from sb3_naf.callbacks.imagination_guards import cut_by_disagreement, rollouts_paused, validation_error
+from sb3_naf.callbacks.imagination_policy import behaviour_policy, rollout_noise
 from sb3_naf.common.buffers import ImaginationReplayBuffer, bind_schedule
-from sb3_naf.common.env_util import TRANSPARENT_VEC_WRAPPERS, vec_env_layers
 from sb3_naf.common.schedule import ImaginationSchedule
 from sb3_naf.common.utils import derive_seed, in_process_envs
 from sb3_naf.dynamics.base import (
@@ -109,8 +118,8 @@ class ImaginationRolloutCallback(BaseCallback):
     :param max_validation_error: a :class:`~sb3_naf.dynamics.BufferFittedModel` is checked after each refit on the
         last ``validation_size`` real transitions: the RMS error of its mean one-step prediction, in units of the real
         observations' std (``model/validation_error``; no simulator needed). While it exceeds this bound, no
-        rollouts are made until the next refit (``imagination/paused_batches``): one bad refit of the ensemble made
-        NAF's value targets diverge on Reacher-v5 (benchmarks/results/model_error_ensemble_Reacher-v5.md). None: no check
+        rollouts are made until the next refit (``imagination/paused_batches``; measured:
+        benchmarks/results/model_error_ensemble_Reacher-v5.md). None: no check
     :param validation_size: real transitions of that check
     :param model_error_freq: diagnostics of a learned model on a MuJoCo env (in-process envs): every this many rollout
         batches, the batch's starts and actions are also stepped on the true simulator, and the error per rollout step
@@ -145,19 +154,9 @@ class ImaginationRolloutCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        if model_error_freq is not None and model_error_freq < 1:
-            raise ValueError(f"model_error_freq must be >= 1 or None, got {model_error_freq}")
-        if target_freq < 0:
-            raise ValueError(f"target_freq must be >= 0, got {target_freq}")
-        if not (dynamics == "true" or isinstance(dynamics, DynamicsModel)):
-            raise ValueError(f"dynamics must be 'true' or a DynamicsModel, got {dynamics!r}")
-        for name, value in (("rollout_length", rollout_length), ("n_rollouts", n_rollouts), ("rollout_freq", rollout_freq)):
-            if not callable(value) and int(value) < 1:
-                raise ValueError(f"{name} must be >= 1 (or a schedule), got {value}")
-        if recent_episodes < 1:
-            raise ValueError(f"recent_episodes must be >= 1, got {recent_episodes}")
-        if model_train_freq < 1:
-            raise ValueError(f"model_train_freq must be >= 1, got {model_train_freq}")
+        schedules = {"rollout_length": rollout_length, "n_rollouts": n_rollouts, "rollout_freq": rollout_freq}
+        check_arguments(dynamics, schedules, recent_episodes, model_train_freq, model_error_freq, target_freq)
+        check_guard_arguments(max_disagreement, max_validation_error, validation_size)
         self.dynamics_arg = dynamics
         self.dynamics: DynamicsModel | None = dynamics if isinstance(dynamics, DynamicsModel) else None
         self.rollout_length = rollout_length
@@ -169,13 +168,7 @@ class ImaginationRolloutCallback(BaseCallback):
         self.model_train_kwargs = dict(model_train_kwargs or {})
         self.seed = seed
         self.model_error_freq = model_error_freq
-        if max_disagreement is not None and max_disagreement <= 0:
-            raise ValueError(f"max_disagreement must be > 0 or None, got {max_disagreement}")
         self.max_disagreement = max_disagreement
-        if max_validation_error is not None and max_validation_error <= 0:
-            raise ValueError(f"max_validation_error must be > 0 or None, got {max_validation_error}")
-        if validation_size < 1:
-            raise ValueError(f"validation_size must be >= 1, got {validation_size}")
         self.max_validation_error = max_validation_error
         self.validation_size = int(validation_size)
         #: the last validation error (NaN before the first check) and the batches skipped while it was too large
@@ -232,50 +225,30 @@ class ImaginationRolloutCallback(BaseCallback):
         return self.seed if self.seed is not None else getattr(self.model, "seed", None)
 
     def _init_callback(self) -> None:
-        model = self.model
-        if not isinstance(model, OffPolicyAlgorithm):
-            raise TypeError(f"ImaginationRolloutCallback needs an off-policy algorithm, got {type(model).__name__}")
-        buffer = model.replay_buffer
-        if not isinstance(buffer, ImaginationReplayBuffer):
-            raise TypeError(
-                "ImaginationRolloutCallback writes imagined transitions into an ImaginationReplayBuffer (sb3_naf.common."
-                f"buffers), which keeps them apart from the real ones; the algorithm has a {type(buffer).__name__}. "
-                "Build it with replay_buffer_class=ImaginationReplayBuffer, or **paper_schedule(I, l) for Algorithm 2's "
-                "update schedule (HER and n-step buffers are not supported with imagination)"
-            )
-        if getattr(model, "n_steps", 1) != 1:
-            raise ValueError("ImaginationRolloutCallback needs n_steps=1: imagined rollouts are written as 1-step rows")
+        check_algorithm(self.model)
+        model = self.algo
         self.schedule = bind_schedule(model)
-        if self.schedule.real_ratio is None and model.gradient_steps < 0:
-            raise ValueError(
-                "The paper schedule takes I real and I * l imagined minibatches per train() call: gradient_steps=-1 "
-                "(one update per env step collected) has no fixed I. Pass gradient_steps=I >= 1 (paper_schedule(I, l))"
-            )
+        check_schedule(self.schedule, model)
         if self.active:
             self.schedule.attach()  # refuses a switched-off schedule: this callback's rows would never be trained on
             self.schedule.detach()  # attached for the length of learn() (_on_training_start .. _on_training_end)
         env = model.get_env()
         assert env is not None
-        if not isinstance(env.observation_space, spaces.Box):
-            raise ValueError(f"ImaginationRolloutCallback needs a Box observation space, got {env.observation_space}")
-        for layer in vec_env_layers(env):
-            if not isinstance(layer, TRANSPARENT_VEC_WRAPPERS):
-                raise ValueError(
-                    f"ImaginationRolloutCallback cannot imagine through the VecEnv wrapper {type(layer).__name__}: the "
-                    "stored observations would not be the model's"
-                )
+        check_env(env)
         if self.dynamics_arg == "true":
             from sb3_naf.dynamics.mujoco_model import MujocoModel
 
             envs = in_process_envs(env, "ImaginationRolloutCallback(dynamics='true'), which records simulator states,")
             self.dynamics = MujocoModel(envs[0], require_reward=False)  # imagine() steps the env's own code
         assert self.dynamics is not None
-        self._check_dynamics(self.dynamics, env)
+        check_dynamics(self.dynamics, env, self.max_validation_error, self.max_disagreement)
         self.dynamics.prepare_imagination()  # unreproducible wrappers: fail at set-up
         if self.dynamics.records_simulator_state:
             self._envs = in_process_envs(env, "ImaginationRolloutCallback, which records simulator states,")
-        else:
-            self._truth = self._true_simulator(env)
+        else:  # the true simulator of the model-error diagnostics, where there is one
+            self._truth, truth_envs = true_simulator(env, self.model_error_freq)
+            if truth_envs is not None:
+                self._envs = truth_envs
         if not self._seeded:  # once: a second learn() goes on with the streams (and a restored callback with its own)
             self._seeded = True
             self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))
@@ -283,59 +256,12 @@ class ImaginationRolloutCallback(BaseCallback):
             if isinstance(self.dynamics, LearnedDynamicsModel) and not self.dynamics.user_seeded:
                 self.dynamics.seed(derive_seed(self.base_seed, _SEED_DYNAMICS))
 
-    def _true_simulator(self, env: Any) -> DynamicsModel | None:
-        """The true MuJoCo model of the training env for the model-error diagnostics (None where there is none)."""
-        if self.model_error_freq is None:
-            return None
-        from sb3_naf.dynamics.mujoco_model import MujocoModel
-
-        try:
-            envs = in_process_envs(env, "the model-error diagnostics")
-            truth = MujocoModel(envs[0], require_reward=False)
-            truth.prepare_imagination()
-        except (TypeError, ValueError):  # not MuJoCo, a SubprocVecEnv, wrappers imagination cannot reproduce: no truth
-            return None
-        self._envs = envs
-        return truth
-
     @property
     def _recorder(self) -> DynamicsModel | None:
         """The model that records each real step's simulator state: the true model, or the diagnostics' simulator."""
         if self.dynamics is not None and self.dynamics.records_simulator_state:
             return self.dynamics
         return self._truth
-
-    def _check_dynamics(self, dynamics: DynamicsModel, env: Any) -> None:
-        if not isinstance(dynamics, LearnedDynamicsModel) and callable(getattr(dynamics, "fit_replay_buffer", None)):
-            raise TypeError(
-                f"{type(dynamics).__name__} has a fit_replay_buffer method but is not a BufferFittedModel: subclass "
-                "sb3_naf.dynamics.BufferFittedModel (or LearnedDynamicsModel for a model fitted elsewhere), so that "
-                "the callback refits it and waits for its first fit"
-            )
-        if self.max_validation_error is not None and not isinstance(dynamics, BufferFittedModel):
-            raise ValueError(
-                "max_validation_error checks a model the callback refits on the replay buffer (a BufferFittedModel such "
-                f"as EnsembleModel), got {dynamics!r}"
-            )
-        if self.max_disagreement is not None and (
-            not isinstance(dynamics, LearnedDynamicsModel) or type(dynamics).disagreement is LearnedDynamicsModel.disagreement
-        ):
-            raise ValueError(
-                f"max_disagreement needs a model that measures its disagreement (an EnsembleModel), got {dynamics!r}"
-            )
-        action_shape = env.action_space.shape
-        if dynamics.action_dim != int(np.prod(action_shape)):
-            raise ValueError(
-                f"The dynamics model has action_dim={dynamics.action_dim}, the env's actions have shape {action_shape}"
-            )
-        # a model on observations may keep more in its state than the observation (TVLGModel: [x, t]): its
-        # observation_dim is what it predicts
-        observation_dim = int(getattr(dynamics, "observation_dim", dynamics.state_dim))
-        if not dynamics.records_simulator_state and observation_dim != int(np.prod(env.observation_space.shape)):
-            raise ValueError(
-                f"The dynamics model's observations have {observation_dim} entries, the env's observations have shape "
-                f"{env.observation_space.shape}: a model learned on observations must predict the env's observations"
-            )
 
     def _start_recording(self) -> None:
         """The episodes in progress at the start of learn(): a fresh run records from the first observation."""
@@ -427,7 +353,7 @@ class ImaginationRolloutCallback(BaseCallback):
         model = self.algo
         if not self.active:
             # Off means off: every minibatch real, I updates per train() call (the schedule's switch-off is saved with
-            # the model; before it, 10 of every 11 updates kept sampling the frozen imagined store)
+            # the model)
             assert self.schedule is not None
             self.schedule.switch_off()
             self.schedule.detach()
@@ -442,7 +368,7 @@ class ImaginationRolloutCallback(BaseCallback):
         ready = not isinstance(self.dynamics, LearnedDynamicsModel) or self.dynamics.is_fitted
         if ready and self._steps_since_rollout >= _value(self.rollout_freq, model.num_timesteps):
             self._steps_since_rollout = 0
-            if self.max_validation_error is not None and not self.validation_error <= self.max_validation_error:
+            if rollouts_paused(self.validation_error, self.max_validation_error):
                 self.n_paused_batches += 1  # the last refit predicts the recent real data too badly: wait for the next
                 self.logger.record("imagination/paused_batches", self.n_paused_batches)
             else:
@@ -478,17 +404,7 @@ class ImaginationRolloutCallback(BaseCallback):
         assert isinstance(self.dynamics, BufferFittedModel)
         buffer = self.algo.replay_buffer
         assert buffer is not None
-        size = buffer.size()
-        count = min(size, int(np.ceil(self.validation_size / buffer.n_envs)))
-        rows = (buffer.pos - 1 - np.arange(count)) % buffer.buffer_size  # the newest rows, also once the ring wrapped
-        n = len(rows) * buffer.n_envs
-        obs = buffer.observations[rows].reshape(n, -1).astype(np.float64)
-        next_obs = buffer.next_observations[rows].reshape(n, -1).astype(np.float64)
-        actions = np.asarray(self.model.policy.unscale_action(buffer.actions[rows].reshape(n, -1)), dtype=np.float64)
-        real = buffer.observations[:size].reshape(size * buffer.n_envs, -1)
-        scale = np.maximum(real.std(axis=0), 1e-8)
-        error = (self.dynamics.mean_prediction(obs, actions) - next_obs) / scale
-        return float(np.sqrt(np.mean(error**2)))
+        return validation_error(self.dynamics, buffer, self.model.policy, self.validation_size)
 
     def sample_starts(self, n: int) -> ImaginationStarts | None:
         """``n`` start points drawn uniformly from the recorded recent episodes (None if none is recorded yet)."""
@@ -514,44 +430,10 @@ class ImaginationRolloutCallback(BaseCallback):
             is_reset=np.array([s.is_reset for s in picked]),
         )
 
-    def _rollout_noise(self, m: int) -> VectorizedActionNoise | None:
-        """One fresh copy of the algorithm's exploration noise per rollout, each with its own stream."""
-        noise: ActionNoise | None = getattr(self.model, "action_noise", None)
-        if noise is None:
-            return None
-        # the first env's noise (its warm-up count, e.g. PrecisionOUNoise's precision_start, is the algorithm's)
-        base = noise.noises[0] if isinstance(noise, VectorizedActionNoise) else noise
-        copies = VectorizedActionNoise(copy.deepcopy(base), m)
-        for j, item in enumerate(copies.noises):
-            item.reset()
-            if callable(getattr(item, "seed", None)):  # own generator (PrecisionOUNoise); SB3's use numpy's global one
-                item.seed(derive_seed(self.base_seed, _SEED_NOISE, self.n_rollouts_done, j))  # type: ignore[attr-defined]
-        return copies
-
     def _policy(self, m: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """The behaviour policy of ``m`` rollouts: raw obs -> env actions (the current policy + its noise)."""
-        model = self.model
-        noise = self._rollout_noise(m)
-        vec_normalize = model._vec_normalize_env
-
-        def act(obs: np.ndarray, idx: np.ndarray) -> np.ndarray:
-            obs_in = vec_normalize.normalize_obs(obs) if vec_normalize is not None else obs
-            actions, _ = model.predict(np.asarray(obs_in, dtype=np.float32), deterministic=False)
-            if noise is None:
-                return np.asarray(actions).reshape(len(obs), -1)
-            scaled = model.policy.scale_action(np.asarray(actions))
-            precision_noises = [n for n in noise.noises if callable(getattr(n, "set_precision", None))]
-            if precision_noises and hasattr(model, "naf_net"):  # NAF-P: each rollout's precision at its state
-                import torch as th
-
-                with th.no_grad():
-                    chol = model.naf_net.cholesky(model.policy.obs_to_tensor(obs_in)[0]).cpu().numpy()
-                for j, i in enumerate(idx.tolist()):
-                    noise.noises[i].set_precision(cholesky=chol[j])  # type: ignore[attr-defined]
-            sample = np.asarray(noise())[idx].reshape(scaled.shape)
-            return np.asarray(model.policy.unscale_action(np.clip(scaled + sample, -1.0, 1.0))).reshape(len(obs), -1)
-
-        return act
+        noise = rollout_noise(getattr(self.model, "action_noise", None), m, self.base_seed, _SEED_NOISE, self.n_rollouts_done)
+        return behaviour_policy(self.algo, noise)
 
     def rollout_batch(self) -> ImaginedRollouts | None:
         """One batch of rollouts, written into the imagined store. :return: the rollouts (None: no start yet)"""
@@ -564,7 +446,10 @@ class ImaginationRolloutCallback(BaseCallback):
         start = time.perf_counter()
         rollouts = self.dynamics.imagine(starts, self._policy(m), length)
         if self.max_disagreement is not None:
-            rollouts = self._cut_by_disagreement(rollouts)
+            assert isinstance(self.dynamics, LearnedDynamicsModel)
+            rollouts, n_cut = cut_by_disagreement(rollouts, self.dynamics, self.max_disagreement)
+            self.n_cut_by_disagreement += n_cut
+            self.logger.record("imagination/cut_by_disagreement", self.n_cut_by_disagreement)
         self.rollout_seconds += time.perf_counter() - start
         due = self._truth is not None and self.n_batches % self.model_error_freq == 0  # type: ignore[operator]
         self.n_batches += 1
@@ -573,58 +458,18 @@ class ImaginationRolloutCallback(BaseCallback):
         self._write(rollouts)
         return rollouts
 
-    def _cut_by_disagreement(self, rollouts: ImaginedRollouts) -> ImaginedRollouts:
-        """Each rollout ends before its first step whose disagreement exceeds ``max_disagreement`` (a truncation)."""
-        assert isinstance(self.dynamics, LearnedDynamicsModel) and self.max_disagreement is not None
-        valid = rollouts.valid
-        m, length = valid.shape
-        spread = np.zeros((m, length))
-        flat = rollouts.observations.reshape(m, length, -1)
-        spread[valid] = self.dynamics.disagreement(flat[valid], rollouts.actions[valid])  # type: ignore[index]
-        beyond = np.cumsum(spread > self.max_disagreement, axis=1) > 0  # that step and all after it
-        kept = valid & ~beyond
-        self.n_cut_by_disagreement += int((valid & beyond).sum())
-        self.logger.record("imagination/cut_by_disagreement", self.n_cut_by_disagreement)
-        return rollouts._replace(valid=kept, terminated=rollouts.terminated & kept)
-
     def _log_model_errors(self, starts: ImaginationStarts, rollouts: ImaginedRollouts) -> None:
         """The learned rollouts against the true simulator from the same starts under the same actions."""
-        assert self._truth is not None
-        buffer = self.algo.replay_buffer
-        assert buffer is not None
-        n = buffer.size() * buffer.n_envs
-        real_std = buffer.observations[: buffer.size()].reshape(n, -1).std(axis=0)
-        errors = rollout_errors(rollouts, self._truth, starts, real_std, self.dynamics)
-        entry = {"num_timesteps": self.model.num_timesteps, **errors._asdict()}
+        buffer, truth = self.algo.replay_buffer, self._truth
+        assert buffer is not None and truth is not None
+        entry = record_model_errors(self.logger, rollouts, truth, starts, buffer, self.dynamics, self.model.num_timesteps)
         self.model_errors.append(entry)
-        for k in range(len(errors.observation)):
-            if np.isfinite(errors.observation[k]):
-                self.logger.record(f"imagination/model_error_k{k + 1}", float(errors.observation[k]))
-                self.logger.record(f"imagination/reward_error_k{k + 1}", float(errors.reward[k]))
-            if np.isfinite(errors.disagreement[k]):
-                self.logger.record(f"imagination/disagreement_k{k + 1}", float(errors.disagreement[k]))
 
     def _log_targets(self) -> None:
         """Bellman targets on a real and an imagined minibatch (the schedule's counters are not touched)."""
-        buffer = self.algo.replay_buffer
-        assert isinstance(buffer, ImaginationReplayBuffer)
-        if buffer.imagined_size() == 0 or buffer.size() == 0:
-            return
-        env = self.model._vec_normalize_env
-        batch_size = self.algo.batch_size
-        real = bellman_targets(self.model, buffer.peek(batch_size, False, self._diagnostics_rng, env))
-        imagined = bellman_targets(self.model, buffer.peek(batch_size, True, self._diagnostics_rng, env))
-        entry = {
-            "num_timesteps": float(self.model.num_timesteps),
-            "real_mean": float(real.mean()),
-            "imagined_mean": float(imagined.mean()),
-            "real_absmax": float(real.abs().max()),
-            "imagined_absmax": float(imagined.abs().max()),
-        }
-        self.target_stats.append(entry)
-        for key in ("real_mean", "imagined_mean", "real_absmax", "imagined_absmax"):
-            part, stat = key.split("_")
-            self.logger.record(f"imagination/target_q_{part}" + ("" if stat == "mean" else "_absmax"), entry[key])
+        entry = record_targets(self.logger, self.algo, self._diagnostics_rng)
+        if entry is not None:
+            self.target_stats.append(entry)
 
     def _write(self, rollouts: ImaginedRollouts) -> None:
         buffer = self.algo.replay_buffer
