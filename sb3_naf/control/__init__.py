@@ -4,8 +4,9 @@ KL-constrained iLQG step on learned time-varying linear-Gaussian dynamics (Sec. 
 """
 
 from sb3_naf.control.controller_fit import fit_linear_gaussian_controller
-from sb3_naf.control.ilqg import ILQG, ILQGResult, LinearGaussianController
-from sb3_naf.control.kl_ilqg import KLConstrainedILQG, KLStepResult, initial_controller
+from sb3_naf.control.ilqg import ILQG, ILQGResult
+from sb3_naf.control.kl_ilqg import KLConstrainedILQG, KLStepResult
+from sb3_naf.control.linear_gaussian import LinearGaussianController, initial_controller
 from sb3_naf.control.mpc import MPCController
 
 __all__ = [

@@ -3,39 +3,50 @@ iLQG trajectory optimisation (Tassa et al. 2012, 2014) over any :class:`~sb3_naf
 paper's reward convention (Gu et al. 2016, appendix 1.1): Q and V are sums of rewards, which are *maximised*, so a
 well-posed Q_uu is negative definite.
 
-One iteration:
+One iteration (:meth:`ILQG._iterate`):
 
 1. derivatives along the nominal trajectory (x_hat, u_hat): ``model.linearize`` (f_x, f_u),
    ``model.reward_expansion`` (r_x, r_u, r_xx, r_uu, r_ux) and ``model.final_reward_expansion`` at x_T;
 2. backward pass of the appendix's Eq. (1), Gauss-Newton (no second derivatives of the dynamics), with
    Levenberg-Marquardt regularisation **on Q_uu**: the gains use Q_uu - mu I (reward form; Tassa 2012's
-   ``regType = 1``); the pass is retried with a larger mu whenever Q_uu - mu I is not negative definite;
+   ``regType = 1``); the pass is retried with a larger mu whenever Q_uu - mu I is not negative definite
+   (:meth:`ILQG._backward`, :meth:`ILQG._regularised_backward`);
 3. feed-forward k_t from Tassa 2014's box-constrained QP (projected Newton) over the action bounds, feedback K_t
    with the rows of clamped action dimensions zeroed;
 4. forward pass: u = u_hat + alpha k + K (x - x_hat), clamped to the bounds, for all line-search step sizes alpha at
-   once (one batched ``model.step`` call per time step); the best alpha with actual / expected improvement above
-   ``min_improvement_ratio`` (and actual improvement > 0) is accepted, so the total reward never decreases.
+   once (one batched ``model.transition`` call per time step, one ``model.reward`` call for all steps); the best
+   alpha with actual / expected improvement above ``min_improvement_ratio`` (and actual improvement > 0) is
+   accepted, so the total reward never decreases (:meth:`ILQG._forward`, :meth:`ILQG._line_search`).
+
+After the last iteration one more backward pass at the returned plan gives the Eq. (2) gains
+(:meth:`ILQG._final_gains`).
 
 Terminations reported by ``model.step`` are ignored: the horizon is fixed, every rollout runs T steps.
 """
 
 import time
-from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from sb3_naf.control.boxqp import box_qp
+from sb3_naf.control.linear_gaussian import LinearGaussianController
 from sb3_naf.dynamics.base import DynamicsModel
+
+# box_qp and LinearGaussianController live in sb3_naf.control.boxqp and sb3_naf.control.linear_gaussian; re-exported
+# here for their old import paths (and for pickles that name the controller's class)
+__all__ = ["ILQG", "ILQGResult", "LinearGaussianController", "box_qp"]
 
 
 class ILQGResult(NamedTuple):
     """
     Outcome of :meth:`ILQG.solve`. ``states``/``actions`` are the best plan found (the initial plan, clamped to the
     bounds, when nothing improved it). ``k``, ``K``, ``Quu`` come from one more backward pass at that plan (with
-    regularisation ``gains_mu``), so that they define the appendix's Eq. (2) controller around it:
-    u_t ~ N(actions_t + k_t + K_t (x_t - states_t), -c Quu_t^{-1}).
-    ``k`` is therefore the full (alpha = 1) feed-forward correction of a further iLQG step from the returned plan:
-    about zero at convergence, not the step that produced the plan.
+    regularisation ``gains_mu``; without ``compute_gains`` from the last backward pass of the iterations), so that
+    they define the appendix's Eq. (2) controller around it: u_t ~ N(actions_t + k_t + K_t (x_t - states_t),
+    -c Quu_t^{-1}). ``k`` is therefore the full (alpha = 1) feed-forward correction of a further iLQG step from the
+    returned plan: about zero at convergence, not the step that produced the plan.
     """
 
     #: (T + 1, state_dim) nominal states x_hat_0..x_hat_T
@@ -72,10 +83,44 @@ class ILQGResult(NamedTuple):
 
 
 class _BackwardPass(NamedTuple):
+    """Gains and expected improvement of one successful :meth:`ILQG._backward`."""
+
     k: np.ndarray  # (T, m)
     K: np.ndarray  # (T, m, n)
     Quu_reg: np.ndarray  # (T, m, m)
     dV: np.ndarray  # (2,) expected improvement = alpha dV[0] + alpha^2 dV[1]
+
+
+@dataclass
+class _SolveState:
+    """The iterate of :meth:`ILQG.solve`: the current plan, the regularisation schedule and the outcome so far."""
+
+    #: (T + 1, state_dim) nominal states
+    states: np.ndarray
+    #: (T, m) nominal actions
+    actions: np.ndarray
+    #: total reward of the nominal plan
+    total: float
+    #: Levenberg-Marquardt regularisation
+    mu: float
+    #: factor Delta of Tassa 2012's schedule (:meth:`ILQG._increase`, :meth:`ILQG._decrease`)
+    delta: float
+    #: (T, m) warm start of the box-QP (the last backward pass's k)
+    k_warm: np.ndarray
+    #: (T, m, m) unregularised Q_uu of the last failed backward pass (reported when the solver fails)
+    last_quu: np.ndarray
+    #: total reward of the nominal plan, entry 0 the initial plan, then one per iteration
+    history: list[float]
+    #: :meth:`ILQG._derivatives` at the nominal plan; ``None`` once the plan changed and no iteration needs them
+    derivs: tuple | None = None
+    #: the last backward pass of the iterations (``None`` when it failed or none ran)
+    bp: _BackwardPass | None = None
+    #: iterations run
+    iteration: int = 0
+    converged: bool = False
+    failed_backward: bool = False
+    #: why the solver stopped
+    message: str = "maximum number of iterations reached"
 
 
 def _all_finite(derivs: tuple) -> bool:
@@ -84,101 +129,34 @@ def _all_finite(derivs: tuple) -> bool:
     return all(np.all(np.isfinite(a)) for a in (fx, fu, *exp, rTx, rTxx))
 
 
-def box_qp(
-    H: np.ndarray,
-    g: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    x0: np.ndarray,
-    max_iter: int = 100,
-    min_grad: float = 1e-8,
-    min_rel_improve: float = 1e-8,
-    step_dec: float = 0.6,
-    min_step: float = 1e-22,
-    armijo: float = 0.1,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """
-    Projected-Newton solver of min_x 1/2 x^T H x + g^T x s.t. lower <= x <= upper (Tassa et al. 2014, ``boxQP.m``),
-    in cost form (H positive definite).
-
-    :param H: (m, m) symmetric positive definite
-    :param g: (m,)
-    :param lower: (m,) may contain -inf
-    :param upper: (m,) may contain +inf
-    :param x0: (m,) warm start (clamped to the box)
-    :return: x (m,), free (m,) bool mask of the dimensions not clamped at the solution, and the Cholesky factor
-        (n_free, n_free) of H[free][:, free] (``None`` when it is not positive definite: the QP failed)
-    """
-    x = np.clip(x0, lower, upper)
-    value = float(x @ g + 0.5 * x @ H @ x)
-    for iteration in range(max_iter):
-        grad = g + H @ x
-        clamped = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
-        free = ~clamped
-        if not free.any():
-            break
-        H_ff = H[np.ix_(free, free)]
-        try:
-            np.linalg.cholesky(H_ff)
-        except np.linalg.LinAlgError:
-            return x, free, None
-        if np.linalg.norm(grad[free]) < min_grad:
-            break
-        # Newton step on the free dimensions, the clamped ones held fixed
-        grad_clamped = g + H @ (x * clamped)
-        search = np.zeros_like(x)
-        search[free] = -np.linalg.solve(H_ff, grad_clamped[free]) - x[free]
-        sdotg = float(search @ grad)
-        if sdotg >= 0:  # no descent direction left (only at the solution, up to round-off)
-            break
-        # Armijo line search along the projected path
-        step = 1.0
-        x_new = np.clip(x + step * search, lower, upper)
-        value_new = float(x_new @ g + 0.5 * x_new @ H @ x_new)
-        while (value_new - value) / (step * sdotg) < armijo:
-            step *= step_dec
-            if step < min_step:
-                break
-            x_new = np.clip(x + step * search, lower, upper)
-            value_new = float(x_new @ g + 0.5 * x_new @ H @ x_new)
-        if step < min_step:
-            break
-        improvement = value - value_new
-        x, value = x_new, value_new
-        if iteration > 0 and improvement < min_rel_improve * abs(value):
-            break
-    # free set and factor at the returned point
-    grad = g + H @ x
-    free = ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
-    if not free.any():
-        return x, free, np.zeros((0, 0))
-    try:
-        chol = np.linalg.cholesky(H[np.ix_(free, free)])
-    except np.linalg.LinAlgError:
-        return x, free, None
-    return x, free, chol
-
-
 class ILQG:
     """
     iLQG (Tassa et al. 2012) with box-constrained controls (Tassa et al. 2014) on a :class:`DynamicsModel`,
     maximising sum_{t<T} r(x_t, u_t) + r_T(x_T) (numpy, float64).
 
+    Where a default comes from: [iLQG.m] the option of Tassa et al.'s MATLAB reference implementation (``iLQG.m``,
+    released with Tassa 2014) named in brackets, or [sb3_naf] (our choice).
+
     :param model: dynamics, reward expansion and action bounds (``model.action_low/high``, env units)
     :param horizon: T, the number of actions
-    :param max_iterations: default iteration limit of :meth:`solve`
-    :param mu_init: initial Levenberg-Marquardt regularisation mu (subtracted from Q_uu: Q_uu - mu I)
+    :param max_iterations: default iteration limit of :meth:`solve` [sb3_naf; iLQG.m: maxIter = 500]
+    :param mu_init: initial Levenberg-Marquardt regularisation mu (subtracted from Q_uu: Q_uu - mu I) [iLQG.m: lambda]
     :param mu_factor: base factor Delta_0 of Tassa 2012's schedule: on increase Delta <- max(Delta_0, Delta Delta_0),
         mu <- max(mu_min, mu Delta); on decrease Delta <- min(1 / Delta_0, Delta / Delta_0), mu <- mu Delta (0 below
-        mu_min)
-    :param mu_min: smallest non-zero mu
-    :param mu_max: above it the backward pass (or line search) gives up
-    :param alphas: (B,) line-search step sizes, all rolled out in one batch
+        mu_min) [iLQG.m: lambdaFactor]
+    :param mu_min: smallest non-zero mu [iLQG.m: lambdaMin]
+    :param mu_max: above it the backward pass (or line search) gives up [iLQG.m: lambdaMax]
+    :param alphas: (B,) line-search step sizes, all rolled out in one batch; ``None``: ``10 ** np.linspace(0, -3, 11)``
+        [iLQG.m: Alpha]
     :param tol_improvement: converged when an accepted improvement is below ``tol_improvement * max(1, |total reward|)``
+        [iLQG.m: tolFun]
     :param tol_gradient: converged when ``mean_t max_i |k_t,i| / (|u_t,i| + 1) < tol_gradient`` (with mu < 1e-5)
+        [iLQG.m: tolGrad]
     :param min_improvement_ratio: a step is acceptable when actual / expected improvement exceeds this (and actual > 0)
+        [iLQG.m: zMin]
     :param final_mu: regularisation of the final backward pass that gives the returned k, K, Quu (raised by the
-        schedule while Q_uu - mu I is not negative definite); ``None``: the solver's mu at exit
+        schedule while Q_uu - mu I is not negative definite); ``None``: the solver's mu at exit [sb3_naf: 0, the
+        unregularised Q_uu for Eq. (2)'s covariance]
     :param verbose: print one line per iteration
     """
 
@@ -226,21 +204,25 @@ class ILQG:
     # ----------------------------------------------------------------------------------------------------------------
     # regularisation schedule (Tassa et al. 2012, Sec. II-F)
     def _increase(self, mu: float, delta: float) -> tuple[float, float]:
+        """More regularisation: Delta <- max(Delta_0, Delta Delta_0), mu <- max(mu_min, mu Delta); returns (mu, Delta)."""
         delta = max(self.mu_factor, delta * self.mu_factor)
         return max(self.mu_min, mu * delta), delta
 
     def _decrease(self, mu: float, delta: float) -> tuple[float, float]:
+        """Less regularisation: Delta <- min(1 / Delta_0, Delta / Delta_0), mu <- mu Delta (0 below mu_min)."""
         delta = min(1.0 / self.mu_factor, delta / self.mu_factor)
         mu = mu * delta
         return (mu if mu > self.mu_min else 0.0), delta
 
     # ----------------------------------------------------------------------------------------------------------------
     def _rollout_open_loop(self, x0: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, float]:
+        """States (T + 1, state_dim) of ``actions`` (T, m) from x0 and their total reward (final reward included)."""
         states, rewards, _ = self.model.rollout(x0[None], actions[None])
         total = float(np.sum(rewards[0])) + float(self.model.final_reward_expansion(states[0, -1])[0])
         return states[0].astype(np.float64), total
 
     def _derivatives(self, states: np.ndarray, actions: np.ndarray) -> tuple:
+        """(f_x (T, n, n), f_u (T, n, m), reward expansion, r_T,x (n,), r_T,xx (n, n)) along the plan (float64)."""
         fx, fu = self.model.linearize(states[:-1], actions)
         exp = self.model.reward_expansion(states[:-1], actions)
         _, rTx, rTxx = self.model.final_reward_expansion(states[-1])
@@ -361,7 +343,9 @@ class ILQG:
         compute_gains: bool = True,
     ) -> ILQGResult:
         """
-        Optimise the actions from x0.
+        Optimise the actions from x0: the initial rollout, then iterations of :meth:`_iterate` (backward pass, gradient
+        test, line search) until a convergence test passes, the solver fails or ``max_iterations`` is reached, then
+        the Eq. (2) gains around the returned plan (:meth:`_final_gains`).
 
         :param x0: (state_dim,) initial state
         :param u_init: (T, m) initial actions (clamped to the bounds)
@@ -380,282 +364,174 @@ class ILQG:
             raise ValueError(f"u_init must have shape {(T, m)}, got {u_init.shape}")
         max_iterations = self.max_iterations if max_iterations is None else int(max_iterations)
         mu = self.mu_init if mu is None else float(mu)
-        delta = 1.0
 
         actions = np.clip(u_init, self.action_low, self.action_high)
         states, total = self._rollout_open_loop(x0, actions)
-        zeros_k, zeros_K = np.zeros((T, m)), np.zeros((T, m, n))
         # A non-finite nominal rollout (a model returning NaN / inf) has no backward pass: report a failed one, so that
         # callers (MPCController's fallback) keep their last good plan rather than take this one, whose Q_uu is zero
         # (not negative definite: Eq. (2)'s sampler has no Cholesky factor of it).
         if not (np.isfinite(total) and np.all(np.isfinite(states))):
             return ILQGResult(
-                states, actions, zeros_k, zeros_K, np.zeros((T, m, m)), total, np.array([total]), 0,
+                states, actions, np.zeros((T, m)), np.zeros((T, m, n)), np.zeros((T, m, m)), total, np.array([total]), 0,
                 False, True, mu, "backward pass failed: initial rollout is not finite", 0.0, time.perf_counter() - start,
             )  # fmt: skip
-        history = [total]
-        converged = failed_backward = False
-        message = "maximum number of iterations reached"
-        k_warm = zeros_k
-        last_quu = np.zeros((T, m, m))
-        derivs: tuple | None = self._derivatives(states, actions)
-        bp: _BackwardPass | None = None
-        iteration = 0
-        while iteration < max_iterations:
-            iteration += 1
-            # backward pass, more regularisation until Q_uu - mu I is negative definite
-            assert derivs is not None
-            if not _all_finite(derivs):
-                # no regularisation makes NaN / inf derivatives usable: fail now, not after ~60 backward passes
-                failed_backward = True
-                message = "backward pass failed: derivatives along the nominal trajectory are not finite"
-                history.append(total)
+        s = _SolveState(
+            states, actions, total, mu, delta=1.0, k_warm=np.zeros((T, m)), last_quu=np.zeros((T, m, m)), history=[total]
+        )
+        s.derivs = self._derivatives(states, actions)
+        while s.iteration < max_iterations:
+            s.iteration += 1
+            if self._iterate(x0, s, max_iterations):
                 break
-            while True:
-                bp, quu_t = self._backward(derivs, actions, mu, k_warm)
-                if bp is not None:
-                    break
-                last_quu = quu_t
-                mu, delta = self._increase(mu, delta)
-                if mu > self.mu_max:
-                    break
-            if bp is None:
-                failed_backward = True
-                message = f"backward pass failed: Q_uu - mu I not negative definite for mu <= mu_max = {self.mu_max:g}"
-                history.append(total)
-                break
-            k_warm = bp.k
-            # gradient test (Tassa 2012): relative size of the feed-forward step
-            g_norm = float(np.mean(np.max(np.abs(bp.k) / (np.abs(actions) + 1.0), axis=1)))
-            if g_norm < self.tol_gradient and mu < 1e-5:
-                mu, delta = self._decrease(mu, delta)
-                converged, message = True, f"gradient norm {g_norm:.3g} < tol_gradient"
-                history.append(total)
-                break
-            # forward pass: line search over all alphas at once
-            X, U, totals = self._forward(x0, states, actions, bp.k, bp.K)
-            expected = self.alphas * bp.dV[0] + self.alphas**2 * bp.dV[1]
-            actual = totals - total
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = np.where(expected > 0, actual / expected, np.sign(actual))
-            ok = np.isfinite(totals) & (actual > 0) & (ratio > self.min_improvement_ratio)
-            tol = self.tol_improvement * max(1.0, abs(total))
-            if ok.any():
-                best = int(np.argmax(np.where(ok, totals, -np.inf)))
-                improvement = float(actual[best])
-                states, actions, total = X[best], U[best], float(totals[best])
-                history.append(total)
-                mu, delta = self._decrease(mu, delta)
-                if self.verbose:
-                    print(f"iLQG {iteration:3d}: reward {total:.6g} (+{improvement:.3g}) alpha {self.alphas[best]:.3g}")
-                derivs = None
-                if improvement < tol:
-                    converged, message = True, f"improvement {improvement:.3g} < tolerance {tol:.3g}"
-                    break
-                if iteration < max_iterations:  # derivatives at the new plan only if another iteration uses them
-                    derivs = self._derivatives(states, actions)
-            else:
-                history.append(total)
-                if expected[0] < tol:
-                    converged, message = True, f"expected improvement {expected[0]:.3g} < tolerance {tol:.3g}"
-                    break
-                mu, delta = self._increase(mu, delta)
-                if self.verbose:
-                    print(f"iLQG {iteration:3d}: line search failed, mu -> {mu:.3g}")
-                if mu > self.mu_max:
-                    message = f"line search failed with mu > mu_max = {self.mu_max:g}"
-                    break
-
-        # Eq. (2) gains around the returned plan: one more backward pass at its nominal
-        gains_mu = 0.0
-        k, K, Quu = zeros_k, zeros_K, last_quu
-        if not compute_gains and not failed_backward and bp is not None:
-            k, K, Quu, gains_mu = bp.k, bp.K, bp.Quu_reg, mu
-        elif not failed_backward:
-            if derivs is None:
-                derivs = self._derivatives(states, actions)
-            gains_mu = mu if self.final_mu is None else float(self.final_mu)
-            g_delta = 1.0
-            finite = _all_finite(derivs)
-            if not finite:  # no regularisation makes NaN / inf derivatives usable
-                failed_backward = True
-                message += "; final backward pass failed: derivatives are not finite"
-            while finite:
-                bp, quu_t = self._backward(derivs, actions, gains_mu, k_warm)
-                if bp is not None:
-                    k, K, Quu = bp.k, bp.K, bp.Quu_reg
-                    break
-                gains_mu, g_delta = self._increase(gains_mu, g_delta)
-                if gains_mu > self.mu_max:
-                    failed_backward = True
-                    message += "; final backward pass failed"
-                    Quu = quu_t
-                    break
+        k, K, Quu, gains_mu = self._final_gains(s, compute_gains)
         return ILQGResult(
-            states=states,
-            actions=actions,
+            states=s.states,
+            actions=s.actions,
             k=k,
             K=K,
             Quu=Quu,
-            total_reward=float(total),
-            reward_history=np.asarray(history),
-            iterations=iteration,
-            converged=converged,
-            failed_backward=failed_backward,
-            mu=float(mu),
-            message=message,
+            total_reward=float(s.total),
+            reward_history=np.asarray(s.history),
+            iterations=s.iteration,
+            converged=s.converged,
+            failed_backward=s.failed_backward,
+            mu=float(s.mu),
+            message=s.message,
             gains_mu=float(gains_mu),
             solve_time=time.perf_counter() - start,
         )
 
-
-class LinearGaussianController:
-    """
-    Time-varying linear-Gaussian controller, the appendix's Eq. (2):
-
-        pi_t(u | x) = N(u_hat_t + k_t + K_t (x - x_hat_t), cov_t),   cov_t = -c Q_uu,t^{-1} from iLQG.
-
-    A plain container of arrays, so that it does not depend on how ``k``, ``K`` and ``cov`` were computed (by iLQG on
-    a :class:`~sb3_naf.dynamics.DynamicsModel` with :meth:`from_result`, by the KL-constrained step on learned
-    time-varying linear-Gaussian dynamics, :class:`~sb3_naf.control.KLConstrainedILQG`, or fitted to recorded
-    behaviour, :func:`~sb3_naf.control.fit_linear_gaussian_controller`); ``cov`` can be any (T, m, m) symmetric
-    positive-definite array.
-
-    :param x_hat: (T, state_dim) nominal states (x_hat_T is not needed)
-    :param u_hat: (T, m) nominal actions
-    :param k: (T, m) feed-forward terms
-    :param K: (T, m, n) feedback gains on the deviation x - x_hat (n = tangent_dim)
-    :param cov: (T, m, m) action covariances
-    :param action_low: (m,) lower bounds for the optional clipping
-    :param action_high: (m,) upper bounds
-    :param clip: clip means and samples to [action_low, action_high]
-    :param state_difference: (B, state_dim), (state_dim,) -> (B, n) deviation x - x_hat (e.g. a model's
-        ``state_difference`` for quaternion states); default: plain subtraction
-    """
-
-    def __init__(
-        self,
-        x_hat: np.ndarray,
-        u_hat: np.ndarray,
-        k: np.ndarray,
-        K: np.ndarray,
-        cov: np.ndarray,
-        action_low: np.ndarray | None = None,
-        action_high: np.ndarray | None = None,
-        clip: bool = False,
-        state_difference: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-    ) -> None:
-        self.x_hat = np.asarray(x_hat, np.float64)
-        self.u_hat = np.asarray(u_hat, np.float64)
-        self.k = np.asarray(k, np.float64)
-        self.K = np.asarray(K, np.float64)
-        self.cov = 0.5 * (np.asarray(cov, np.float64) + np.swapaxes(np.asarray(cov, np.float64), -1, -2))
-        T, m = self.u_hat.shape
-        n = self.K.shape[-1]
-        if (
-            self.x_hat.ndim != 2
-            or len(self.x_hat) != T
-            or self.k.shape != (T, m)
-            or self.K.shape != (T, m, n)
-            or self.cov.shape != (T, m, m)
-        ):
-            raise ValueError(
-                f"inconsistent shapes: x_hat {self.x_hat.shape}, u_hat {self.u_hat.shape}, k {self.k.shape}, "
-                f"K {self.K.shape}, cov {self.cov.shape}"
-            )
-        try:
-            #: (T, m, m) lower Cholesky factors of cov
-            self.chol = np.linalg.cholesky(self.cov)
-        except np.linalg.LinAlgError as err:
-            raise ValueError("cov must be positive definite at every time step") from err
-        self.action_low = None if action_low is None else np.asarray(action_low, np.float64)
-        self.action_high = None if action_high is None else np.asarray(action_high, np.float64)
-        self.clip = clip
-        self.state_difference = state_difference
-
-    @classmethod
-    def from_result(
-        cls,
-        result: ILQGResult,
-        c: float = 1.0,
-        action_low: np.ndarray | None = None,
-        action_high: np.ndarray | None = None,
-        clip: bool = False,
-        state_difference: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-    ) -> "LinearGaussianController":
+    def _iterate(self, x0: np.ndarray, s: _SolveState, max_iterations: int) -> bool:
         """
-        Eq. (2) around an :class:`ILQGResult`'s plan: cov_t = -c Quu_t^{-1}.
+        One iteration from the plan in ``s`` (updated in place): the backward pass with more regularisation until it
+        succeeds (:meth:`_regularised_backward`), the gradient test (Tassa 2012) and the line search
+        (:meth:`_line_search`).
 
-        :param result: output of :meth:`ILQG.solve` (its ``Quu`` must be negative definite)
-        :param c: positive scalar for the reward scale
-        :param action_low: (m,) bounds for ``clip``
-        :param action_high: (m,)
-        :param clip: clip means and samples to the bounds
-        :param state_difference: see the class docstring (pass ``model.state_difference`` for non-vector states)
+        :param x0: (state_dim,) initial state
+        :param s: the solver's state, ``s.iteration`` already counting this iteration
+        :param max_iterations: the iteration limit (no derivatives at a new plan in the last iteration)
+        :return: whether the solver stops (converged or failed)
         """
-        if c <= 0:
-            raise ValueError(f"c must be positive, got {c}")
-        if result.failed_backward:
-            raise ValueError(f"the iLQG backward pass failed, no Eq. (2) controller: {result.message}")
-        cov = -c * np.linalg.inv(result.Quu)
-        return cls(
-            result.states[:-1], result.actions, result.k, result.K, cov, action_low, action_high, clip, state_difference
-        )
+        derivs = s.derivs
+        assert derivs is not None
+        if not _all_finite(derivs):
+            # no regularisation makes NaN / inf derivatives usable: fail now, not after ~60 backward passes
+            s.failed_backward = True
+            s.message = "backward pass failed: derivatives along the nominal trajectory are not finite"
+            s.history.append(s.total)
+            return True
+        s.bp = bp = self._regularised_backward(derivs, s)
+        if bp is None:
+            s.failed_backward = True
+            s.message = f"backward pass failed: Q_uu - mu I not negative definite for mu <= mu_max = {self.mu_max:g}"
+            s.history.append(s.total)
+            return True
+        s.k_warm = bp.k
+        # gradient test (Tassa 2012): relative size of the feed-forward step
+        g_norm = float(np.mean(np.max(np.abs(bp.k) / (np.abs(s.actions) + 1.0), axis=1)))
+        if g_norm < self.tol_gradient and s.mu < 1e-5:
+            s.mu, s.delta = self._decrease(s.mu, s.delta)
+            s.converged, s.message = True, f"gradient norm {g_norm:.3g} < tol_gradient"
+            s.history.append(s.total)
+            return True
+        return self._line_search(x0, s, bp, max_iterations)
 
-    @property
-    def horizon(self) -> int:
-        """T, the number of time steps."""
-        return self.u_hat.shape[0]
-
-    def _clip(self, u: np.ndarray) -> np.ndarray:
-        if not self.clip:
-            return u
-        low = -np.inf if self.action_low is None else self.action_low
-        high = np.inf if self.action_high is None else self.action_high
-        return np.clip(u, low, high)
-
-    def _unclipped_mean(self, t: int, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, np.float64)
-        if self.state_difference is None:
-            dx = x - self.x_hat[t]
-        else:
-            dx = np.asarray(self.state_difference(np.atleast_2d(x), self.x_hat[t])).reshape(*x.shape[:-1], -1)
-        # Eq. (2): u_hat_t + k_t + K_t (x - x_hat_t)
-        return self.u_hat[t] + self.k[t] + dx @ self.K[t].T
-
-    def mean(self, t: int, x: np.ndarray) -> np.ndarray:
+    def _regularised_backward(self, derivs: tuple, s: _SolveState) -> _BackwardPass | None:
         """
-        u_hat_t + k_t + K_t (x - x_hat_t) (clipped if ``clip``).
+        :meth:`_backward` at ``s.mu``, raising mu by the schedule (:meth:`_increase`) until Q_uu - mu I is negative
+        definite at every t. Updates ``s.mu``, ``s.delta`` and, after each failed pass, ``s.last_quu``.
 
-        :param t: time step in [0, T)
-        :param x: (n,) or (B, n) states
-        :return: (m,) or (B, m)
+        :param derivs: output of :meth:`_derivatives` at the plan in ``s``
+        :param s: the solver's state
+        :return: the backward pass, ``None`` when mu exceeded ``mu_max``
         """
-        return self._clip(self._unclipped_mean(t, x))
+        while True:
+            bp, quu_t = self._backward(derivs, s.actions, s.mu, s.k_warm)
+            if bp is not None:
+                return bp
+            s.last_quu = quu_t
+            s.mu, s.delta = self._increase(s.mu, s.delta)
+            if s.mu > self.mu_max:
+                return None
 
-    def covariance(self, t: int) -> np.ndarray:
+    def _line_search(self, x0: np.ndarray, s: _SolveState, bp: _BackwardPass, max_iterations: int) -> bool:
         """
-        :param t: time step
-        :return: (m, m) cov_t
-        """
-        return self.cov[t]
+        Forward passes for all step sizes at once (:meth:`_forward`); accept the best alpha with actual > 0 and
+        actual / expected improvement above ``min_improvement_ratio`` (then decrease mu, and stop when the improvement
+        is below ``tol_improvement * max(1, |total reward|)``), else keep the plan and increase mu (stop when the
+        expected improvement is below that tolerance, or mu exceeds ``mu_max``). Updates ``s`` in place.
 
-    def precision(self, t: int) -> np.ndarray:
+        :param x0: (state_dim,) initial state
+        :param s: the solver's state
+        :param bp: the backward pass at the plan in ``s``
+        :param max_iterations: the iteration limit (no derivatives at a new plan in the last iteration)
+        :return: whether the solver stops
         """
-        :param t: time step
-        :return: (m, m) cov_t^{-1} (= -Q_uu,t / c for an iLQG controller)
-        """
-        return np.linalg.inv(self.cov[t])
+        X, U, totals = self._forward(x0, s.states, s.actions, bp.k, bp.K)
+        expected = self.alphas * bp.dV[0] + self.alphas**2 * bp.dV[1]
+        actual = totals - s.total
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(expected > 0, actual / expected, np.sign(actual))
+        ok = np.isfinite(totals) & (actual > 0) & (ratio > self.min_improvement_ratio)
+        tol = self.tol_improvement * max(1.0, abs(s.total))
+        if not ok.any():
+            s.history.append(s.total)
+            if expected[0] < tol:
+                s.converged, s.message = True, f"expected improvement {expected[0]:.3g} < tolerance {tol:.3g}"
+                return True
+            s.mu, s.delta = self._increase(s.mu, s.delta)
+            if self.verbose:
+                print(f"iLQG {s.iteration:3d}: line search failed, mu -> {s.mu:.3g}")
+            if s.mu > self.mu_max:
+                s.message = f"line search failed with mu > mu_max = {self.mu_max:g}"
+                return True
+            return False
+        best = int(np.argmax(np.where(ok, totals, -np.inf)))
+        improvement = float(actual[best])
+        s.states, s.actions, s.total = X[best], U[best], float(totals[best])
+        s.history.append(s.total)
+        s.mu, s.delta = self._decrease(s.mu, s.delta)
+        if self.verbose:
+            print(f"iLQG {s.iteration:3d}: reward {s.total:.6g} (+{improvement:.3g}) alpha {self.alphas[best]:.3g}")
+        s.derivs = None
+        if improvement < tol:
+            s.converged, s.message = True, f"improvement {improvement:.3g} < tolerance {tol:.3g}"
+            return True
+        if s.iteration < max_iterations:  # derivatives at the new plan only if another iteration uses them
+            s.derivs = self._derivatives(s.states, s.actions)
+        return False
 
-    def sample(self, t: int, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _final_gains(self, s: _SolveState, compute_gains: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """
-        u ~ N(mean(t, x), cov_t) (the unclipped mean; the sample is clipped if ``clip``).
+        The Eq. (2) gains around the returned plan: one more backward pass at its nominal, from regularisation
+        ``final_mu`` (``None``: ``s.mu``) raised by the schedule until it succeeds. Without ``compute_gains`` (and
+        after a successful last backward pass) the gains of that last pass. A failure is recorded in
+        ``s.failed_backward`` and ``s.message``.
 
-        :param t: time step
-        :param x: (n,) or (B, n) states
-        :param rng: random generator
-        :return: (m,) or (B, m)
+        :param s: the solver's state after the iterations
+        :param compute_gains: see :meth:`solve`
+        :return: k (T, m), K (T, m, n), Quu (T, m, m) and the regularisation they were computed with (zeros, the last
+            failed pass's unregularised Q_uu and 0 when the solver failed)
         """
-        mean = self._unclipped_mean(t, x)
-        noise = rng.standard_normal(mean.shape) @ self.chol[t].T
-        return self._clip(mean + noise)
+        if not compute_gains and not s.failed_backward and s.bp is not None:
+            return s.bp.k, s.bp.K, s.bp.Quu_reg, s.mu
+        k, K = np.zeros((self.horizon, self._m)), np.zeros((self.horizon, self._m, self._n))
+        if s.failed_backward:
+            return k, K, s.last_quu, 0.0
+        if s.derivs is None:
+            s.derivs = self._derivatives(s.states, s.actions)
+        gains_mu = s.mu if self.final_mu is None else float(self.final_mu)
+        g_delta = 1.0
+        if not _all_finite(s.derivs):  # no regularisation makes NaN / inf derivatives usable
+            s.failed_backward = True
+            s.message += "; final backward pass failed: derivatives are not finite"
+            return k, K, s.last_quu, gains_mu
+        while True:
+            bp, quu_t = self._backward(s.derivs, s.actions, gains_mu, s.k_warm)
+            if bp is not None:
+                return bp.k, bp.K, bp.Quu_reg, gains_mu
+            gains_mu, g_delta = self._increase(gains_mu, g_delta)
+            if gains_mu > self.mu_max:
+                s.failed_backward = True
+                s.message += "; final backward pass failed"
+                return k, K, quu_t, gains_mu

@@ -33,224 +33,36 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sb3_naf.control.ilqg import LinearGaussianController
+from sb3_naf.control.kl_dual import EtaCandidate, closest_candidate, dual_search
+from sb3_naf.control.linear_gaussian import (
+    LinearGaussianController,
+    LinearGaussianForward,
+    _check_controller,
+    _precisions,
+    _sym,
+    controller_kl,
+    expected_reward,
+    initial_controller,
+    linear_gaussian_forward,
+)
 from sb3_naf.dynamics.base import RewardExpansion
+
+# The closed-form linear-Gaussian functions live in sb3_naf.control.linear_gaussian; re-exported here for their old
+# import paths
+__all__ = [
+    "KLConstrainedILQG",
+    "KLStepResult",
+    "LinearGaussianForward",
+    "RewardExpansionFn",
+    "controller_kl",
+    "expected_reward",
+    "initial_controller",
+    "linear_gaussian_forward",
+]
 
 #: (x (T, dx), u (T, du)) -> quadratic expansion of r_t around each (x_t, u_t), arrays of shapes (T,), (T, dx),
 #: (T, du), (T, dx, dx), (T, du, du), (T, du, dx)
 RewardExpansionFn = Callable[[np.ndarray, np.ndarray], RewardExpansion]
-
-
-def _sym(a: np.ndarray) -> np.ndarray:
-    return 0.5 * (a + np.swapaxes(a, -1, -2))
-
-
-class LinearGaussianForward(NamedTuple):
-    """Closed-form distribution of a linear-Gaussian controller run on linear-Gaussian dynamics."""
-
-    #: (T + 1, dx) E[x_t]
-    state_means: np.ndarray
-    #: (T + 1, dx, dx) Cov[x_t]
-    state_covariances: np.ndarray
-    #: (T, du) E[u_t] (unclipped)
-    action_means: np.ndarray
-    #: (T, dx + du, dx + du) Cov[[x_t; u_t]]
-    joint_covariances: np.ndarray
-
-
-def _check_controller(controller: LinearGaussianController, T: int, dx: int, du: int) -> None:
-    if controller.horizon != T or controller.K.shape != (T, du, dx) or controller.x_hat.shape != (T, dx):
-        raise ValueError(
-            f"the controller (x_hat {controller.x_hat.shape}, K {controller.K.shape}) does not match T={T}, dx={dx}, "
-            f"du={du}"
-        )
-    if controller.state_difference is not None:
-        raise ValueError("linear-Gaussian controllers here act on plain vector states: pass state_difference=None")
-
-
-def linear_gaussian_forward(
-    F: np.ndarray,
-    f: np.ndarray,
-    covariance: np.ndarray,
-    controller: LinearGaussianController,
-    x0_mean: np.ndarray,
-    x0_covariance: np.ndarray,
-) -> LinearGaussianForward:
-    """
-    Exact forward pass of ``controller`` (unclipped) through x_{t+1} ~ N(F_t [x_t; u_t] + f_t, Sigma_t):
-    E[u_t] = u_hat_t + k_t + K_t (E[x_t] - x_hat_t), Cov[[x; u]] = [[S, S K^T], [K S, K S K^T + cov_t]],
-    E[x_{t+1}] = F_t [E[x_t]; E[u_t]] + f_t, S_{t+1} = F_t Cov[[x; u]] F_t^T + Sigma_t.
-
-    :param F: (T, dx, dx + du)
-    :param f: (T, dx)
-    :param covariance: (T, dx, dx) dynamics noise Sigma_t
-    :param controller: horizon T, gains (T, du, dx)
-    :param x0_mean: (dx,)
-    :param x0_covariance: (dx, dx)
-    :return: state means (T + 1, dx) and covariances, action means (T, du), joint covariances (T, dx + du, dx + du)
-    """
-    F = np.asarray(F, np.float64)
-    f = np.asarray(f, np.float64)
-    noise = np.asarray(covariance, np.float64)
-    T, dx, dxu = F.shape
-    du = dxu - dx
-    if du < 1 or f.shape != (T, dx) or noise.shape != (T, dx, dx):
-        raise ValueError(f"inconsistent dynamics shapes: F {F.shape}, f {f.shape}, covariance {noise.shape}")
-    _check_controller(controller, T, dx, du)
-    mu = np.empty((T + 1, dx))
-    S = np.empty((T + 1, dx, dx))
-    a = np.empty((T, du))
-    J = np.empty((T, dxu, dxu))
-    mu[0] = np.asarray(x0_mean, np.float64).reshape(dx)
-    S[0] = _sym(np.asarray(x0_covariance, np.float64).reshape(dx, dx))
-    for t in range(T):
-        K = controller.K[t]
-        a[t] = controller.u_hat[t] + controller.k[t] + K @ (mu[t] - controller.x_hat[t])
-        SK = S[t] @ K.T
-        J[t, :dx, :dx] = S[t]
-        J[t, :dx, dx:] = SK
-        J[t, dx:, :dx] = SK.T
-        J[t, dx:, dx:] = K @ SK + controller.cov[t]
-        mu[t + 1] = F[t] @ np.concatenate([mu[t], a[t]]) + f[t]
-        S[t + 1] = _sym(F[t] @ J[t] @ F[t].T + noise[t])
-    return LinearGaussianForward(mu, S, a, J)
-
-
-def _log_det_cov(controller: LinearGaussianController) -> np.ndarray:
-    """(T,) log det cov_t from the controller's Cholesky factors."""
-    return 2.0 * np.sum(np.log(np.diagonal(controller.chol, axis1=-2, axis2=-1)), axis=-1)
-
-
-def _precisions(controller: LinearGaussianController) -> np.ndarray:
-    """(T, du, du) cov_t^{-1} from the Cholesky factors."""
-    eye = np.broadcast_to(np.eye(controller.cov.shape[-1]), controller.cov.shape)
-    inv_chol = np.linalg.solve(controller.chol, eye)
-    return _sym(np.swapaxes(inv_chol, -1, -2) @ inv_chol)
-
-
-def controller_kl(
-    new: LinearGaussianController,
-    old: LinearGaussianController,
-    state_means: np.ndarray,
-    state_covariances: np.ndarray,
-) -> np.ndarray:
-    """
-    Per-step expected KL E_{x_t ~ N(state_means_t, state_covariances_t)}[KL(new(u | x_t) || old(u | x_t))], closed form:
-    with the old precision P = cov_old^{-1} and the mean difference dm(x) = c_t + D_t (x - mu_t), D_t = K_new - K_old,
-
-        1/2 [tr(P cov_new) + c^T P c + tr(D^T P D S_t) - du + log det cov_old - log det cov_new].
-
-    Sum it over t for the trajectory KL when the state distribution is the new controller's (its forward pass).
-
-    :param new: controller p, horizon T, gains (T, du, dx)
-    :param old: controller p_bar, same shapes
-    :param state_means: (T, dx) or (T + 1, dx) (only the first T are used)
-    :param state_covariances: (T, dx, dx) or (T + 1, dx, dx)
-    :return: (T,) non-negative KL per time step
-    """
-    T, du, dx = new.K.shape
-    _check_controller(new, T, dx, du)
-    _check_controller(old, T, dx, du)
-    mu = np.asarray(state_means, np.float64)[:T]
-    S = np.asarray(state_covariances, np.float64)[:T]
-    P = _precisions(old)
-    mean_new = new.u_hat + new.k + np.einsum("tij,tj->ti", new.K, mu - new.x_hat)
-    mean_old = old.u_hat + old.k + np.einsum("tij,tj->ti", old.K, mu - old.x_hat)
-    c = mean_new - mean_old
-    D = new.K - old.K
-    trace_cov = np.einsum("tij,tji->t", P, new.cov)
-    mahalanobis = np.einsum("ti,tij,tj->t", c, P, c)
-    trace_gain = np.einsum("tij,tjk,tkl,tli->t", np.swapaxes(D, -1, -2), P, D, S)
-    kl = 0.5 * (trace_cov + mahalanobis + trace_gain - du + _log_det_cov(old) - _log_det_cov(new))
-    return np.maximum(kl, 0.0)
-
-
-def expected_reward(
-    expansion: RewardExpansion,
-    states: np.ndarray,
-    actions: np.ndarray,
-    forward: LinearGaussianForward,
-) -> float:
-    """
-    E[sum_t r_t] of the quadratic reward model under a forward pass, exact (covariance terms included): with
-    z = [x; u], the expansion point z_bar_t = [states_t; actions_t], d = E[z_t] - z_bar_t, g = [r_x; r_u] and
-    H = [[r_xx, r_ux^T], [r_ux, r_uu]], E[r_t] = r + g^T d + 1/2 d^T H d + 1/2 tr(H Cov[z_t]).
-
-    :param expansion: quadratic expansion of r_t around (states_t, actions_t), T entries
-    :param states: (T, dx) or (T + 1, dx) expansion states (only the first T are used)
-    :param actions: (T, du) expansion actions
-    :param forward: the distribution to evaluate (:func:`linear_gaussian_forward`)
-    :return: expected total reward over the T steps
-    """
-    T = len(actions)
-    H, g = _stack_expansion(expansion)
-    d = np.concatenate([forward.state_means[:T] - np.asarray(states)[:T], forward.action_means - actions], axis=1)
-    step = (
-        expansion.r
-        + np.einsum("ti,ti->t", g, d)
-        + 0.5 * np.einsum("ti,tij,tj->t", d, H, d)
-        + 0.5 * np.einsum("tij,tji->t", H, forward.joint_covariances)
-    )
-    return float(np.sum(step))
-
-
-def _stack_expansion(expansion: RewardExpansion) -> tuple[np.ndarray, np.ndarray]:
-    """Hessian (T, dx + du, dx + du) and gradient (T, dx + du) of r_t in z = [x; u]."""
-    rux = np.asarray(expansion.rux, np.float64)
-    H = np.concatenate(
-        [
-            np.concatenate([_sym(np.asarray(expansion.rxx, np.float64)), np.swapaxes(rux, -1, -2)], axis=2),
-            np.concatenate([rux, _sym(np.asarray(expansion.ruu, np.float64))], axis=2),
-        ],
-        axis=1,
-    )
-    g = np.concatenate([np.asarray(expansion.rx, np.float64), np.asarray(expansion.ru, np.float64)], axis=1)
-    return H, g
-
-
-def initial_controller(
-    T: int,
-    dx: int,
-    du: int,
-    u_hat: float | np.ndarray = 0.0,
-    K: float | np.ndarray = 0.0,
-    variance: float | np.ndarray = 1.0,
-    x_hat: float | np.ndarray = 0.0,
-    action_low: np.ndarray | None = None,
-    action_high: np.ndarray | None = None,
-) -> LinearGaussianController:
-    """
-    A wide Gaussian controller to start the KL-constrained iterations from: u_t ~ N(u_hat + K (x - x_hat), variance I)
-    (k = 0).
-
-    :param T: horizon
-    :param dx: state size
-    :param du: action size
-    :param u_hat: scalar, (du,) or (T, du) mean action
-    :param K: scalar (the value of every entry; 0: no feedback), (du, dx) or (T, du, dx) gains
-    :param variance: scalar, (du,) (a diagonal) or (T, du) per-step diagonal action variances, positive
-    :param x_hat: scalar, (dx,) or (T, dx) nominal states
-    :param action_low: (du,) bounds: the controller clips its actions when any bound is given
-    :param action_high: (du,)
-    :return: the controller
-    """
-    var = np.broadcast_to(np.asarray(variance, np.float64), (T, du))
-    if not np.all(var > 0) or not np.all(np.isfinite(var)):
-        raise ValueError(f"variance must be positive and finite, got {variance}")
-    gains = np.asarray(K, np.float64)
-    gains = np.zeros((T, du, dx)) + (gains if gains.ndim else gains * np.ones((du, dx)))
-    cov = np.einsum("ti,ij->tij", var, np.eye(du))
-    clip = action_low is not None or action_high is not None
-    return LinearGaussianController(
-        np.broadcast_to(np.asarray(x_hat, np.float64), (T, dx)).copy(),
-        np.broadcast_to(np.asarray(u_hat, np.float64), (T, du)).copy(),
-        np.zeros((T, du)),
-        gains,
-        cov,
-        action_low,
-        action_high,
-        clip=clip,
-    )
 
 
 class KLStepResult(NamedTuple):
@@ -290,27 +102,73 @@ class KLStepResult(NamedTuple):
     n_eta_iterations: int
 
 
-class _Candidate(NamedTuple):
-    eta: float
-    controller: LinearGaussianController
-    forward: LinearGaussianForward
-    kl: float
+def _validated_inputs(
+    F: np.ndarray,
+    f: np.ndarray,
+    covariance: np.ndarray,
+    previous: LinearGaussianController,
+    x0_mean: np.ndarray,
+    x0_covariance: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """
+    The arguments of :meth:`KLConstrainedILQG.step` as float64 arrays, ``ValueError`` for inconsistent shapes.
+
+    :return: F (T, dx, dx + du), f (T, dx), covariance (T, dx, dx), (x0_mean (dx,), x0_covariance (dx, dx))
+    """
+    F = np.asarray(F, np.float64)
+    f = np.asarray(f, np.float64)
+    covariance = np.asarray(covariance, np.float64)
+    if F.ndim != 3:
+        raise ValueError(f"F must be (T, dx, dx + du), got {F.shape}")
+    T, dx, dxu = F.shape
+    du = dxu - dx
+    if du < 1 or f.shape != (T, dx) or covariance.shape != (T, dx, dx):
+        raise ValueError(f"inconsistent dynamics shapes: F {F.shape}, f {f.shape}, covariance {covariance.shape}")
+    _check_controller(previous, T, dx, du)
+    x0 = (np.asarray(x0_mean, np.float64), np.asarray(x0_covariance, np.float64))
+    if x0[0].shape != (dx,) or x0[1].shape != (dx, dx):
+        raise ValueError(f"x0_mean must be ({dx},) and x0_covariance ({dx}, {dx}), got {x0[0].shape}, {x0[1].shape}")
+    return F, f, covariance, x0
+
+
+def _reward_expansion_along(reward_expansion: RewardExpansionFn, x_bar: np.ndarray, u_bar: np.ndarray) -> RewardExpansion:
+    """
+    ``reward_expansion`` at (copies of) the mean trajectory, as float64 arrays; ``ValueError`` for wrong shapes.
+
+    :param reward_expansion: see :meth:`KLConstrainedILQG.step`
+    :param x_bar: (T, dx) mean states
+    :param u_bar: (T, du) mean actions
+    """
+    (T, dx), du = x_bar.shape, u_bar.shape[1]
+    expansion = RewardExpansion(*(np.asarray(a, np.float64) for a in reward_expansion(x_bar.copy(), u_bar.copy())))
+    shapes = [(T,), (T, dx), (T, du), (T, dx, dx), (T, du, du), (T, du, dx)]
+    if [a.shape for a in expansion] != shapes:
+        raise ValueError(
+            f"reward_expansion returned shapes {[a.shape for a in expansion]}, expected {shapes} (r, rx, ru, rxx, ruu, rux)"
+        )
+    return expansion
 
 
 class KLConstrainedILQG:
     """
     KL-constrained iLQG step on time-varying linear-Gaussian dynamics (Levine & Abbeel 2014, Sec. 3).
 
+    Where a default comes from: [cbfinn/gps] the value of Levine & Abbeel's released code (the setting named in
+    brackets), or [sb3_naf] (our choice).
+
     :param epsilon: [sb3_naf] bound on the KL between the new and the previous trajectory distributions, **summed over
         the T time steps** (Levine & Abbeel's trajectory-level constraint; cbfinn/gps writes it as a per-step step
         size times T)
-    :param eta_init: first multiplier tried (afterwards each search starts from the last accepted eta)
-    :param eta_min: smallest eta; KL <= epsilon there means the constraint is inactive
-    :param eta_max: largest eta; no negative-definite Q~_uu there is a failure
-    :param kl_tolerance: accept ``|KL - epsilon| <= kl_tolerance * epsilon``, in (0, 1)
-    :param max_eta_iterations: backward passes per search
-    :param epsilon_min: lower bound of :meth:`adjust_epsilon` (``None``: epsilon / 100)
+    :param eta_init: first multiplier tried (afterwards each search starts from the last accepted eta) [sb3_naf]
+    :param eta_min: smallest eta; KL <= epsilon there means the constraint is inactive [cbfinn/gps: min_eta]
+    :param eta_max: largest eta; no negative-definite Q~_uu there is a failure [cbfinn/gps: max_eta]
+    :param kl_tolerance: accept ``|KL - epsilon| <= kl_tolerance * epsilon``, in (0, 1) [cbfinn/gps: its DGD
+        convergence test, 0.1]
+    :param max_eta_iterations: backward passes per search [cbfinn/gps: DGD_MAX_ITER]
+    :param epsilon_min: lower bound of :meth:`adjust_epsilon` (``None``: epsilon / 100) [cbfinn/gps: min_step_mult
+        0.01]
     :param epsilon_max: upper bound of :meth:`adjust_epsilon` (``None``: 10 epsilon; ``np.inf`` for none)
+        [cbfinn/gps: max_step_mult 10]
     :param action_low: (du,) or scalar: the returned controllers clip their actions (the optimisation ignores bounds)
     :param action_high: (du,) or scalar
     """
@@ -382,6 +240,11 @@ class KLConstrainedILQG:
         dx_{t+1} = A_t dx_t + B_t du_t + noise and p_bar(du | dx) = N(K_bar_t dx, P_bar_t^{-1}). The constant f_t and the
         noise only enter the value's constant, which no gain depends on. No reward after the last action: V_T = 0.
 
+        :param eta: the Lagrange multiplier, > 0
+        :param F: (T, dx, dx + du) dynamics matrices [A_t, B_t]
+        :param expansion: quadratic expansion of r_t along the previous controller's mean trajectory
+        :param K_bar: (T, du, dx) the previous controller's gains
+        :param P_bar: (T, du, du) the previous controller's precisions cov_t^{-1}
         :return: k (T, du), K (T, du, dx), cov (T, du, du) = -Q~_uu^{-1}; ``None`` when some Q~_uu is not negative
             definite (or not finite)
         """
@@ -435,8 +298,20 @@ class KLConstrainedILQG:
         nominal: LinearGaussianForward,
         P_bar: np.ndarray,
         x0: tuple[np.ndarray, np.ndarray],
-    ) -> _Candidate | None:
-        """One backward pass at eta, the new controller's forward pass and its KL; ``None`` when infeasible."""
+    ) -> EtaCandidate | None:
+        """
+        One backward pass at eta (:meth:`_backward`), the new controller's forward pass and its KL to ``previous``.
+
+        :param eta: the Lagrange multiplier
+        :param dynamics: (F (T, dx, dx + du), f (T, dx), Sigma (T, dx, dx))
+        :param expansion: quadratic expansion of r_t along ``nominal``'s mean trajectory
+        :param previous: p_bar
+        :param nominal: ``previous``'s forward pass
+        :param P_bar: (T, du, du) ``previous``'s precisions
+        :param x0: (x0_mean (dx,), x0_covariance (dx, dx))
+        :return: the solution at eta; ``None`` when infeasible (no negative-definite Q~_uu, a covariance that is not
+            numerically positive definite, or a non-finite KL or state covariance)
+        """
         F = dynamics[0]
         T = F.shape[0]
         solution = self._backward(eta, F, expansion, previous.K, P_bar)
@@ -455,11 +330,12 @@ class KLConstrainedILQG:
         kl = float(np.sum(controller_kl(controller, previous, forward.state_means, forward.state_covariances)))
         if not np.isfinite(kl) or not np.all(np.isfinite(forward.state_covariances)):
             return None
-        return _Candidate(eta, controller, forward, kl)
+        return EtaCandidate(eta, controller, forward, kl)
 
     def _make_controller(
         self, x_hat: np.ndarray, u_hat: np.ndarray, k: np.ndarray, K: np.ndarray, cov: np.ndarray
     ) -> LinearGaussianController:
+        """A controller with the solver's action bounds (clipping when any is given); arrays as in the controller."""
         clip = self.action_low is not None or self.action_high is not None
         return LinearGaussianController(x_hat, u_hat, k, K, cov, self.action_low, self.action_high, clip=clip)
 
@@ -481,11 +357,9 @@ class KLConstrainedILQG:
            (x_bar_t, u_bar_t), where ``reward_expansion`` is evaluated once;
         b. for a given eta, the maximum-entropy backward pass on r~ = r / eta + log p_bar (:meth:`_backward`);
            Q~_uu not negative definite at some t means eta is too small;
-        c. forward pass of the new controller and its KL to p_bar, summed over t;
-        d. dual search on eta until ``|KL - epsilon| <= kl_tolerance * epsilon`` (KL decreases with eta): a secant step on
-           log KL against log eta through the last two feasible points (one point: the large-eta model KL ~ eta^-2),
-           kept inside the bracket [eta too small, eta too large] with a geometric bisection as the fallback; an
-           infeasible eta is multiplied by 10 until a bracket exists;
+        c. forward pass of the new controller and its KL to p_bar, summed over t (:meth:`_evaluate`);
+        d. dual search on eta until ``|KL - epsilon| <= kl_tolerance * epsilon``
+           (:func:`~sb3_naf.control.kl_dual.dual_search`);
         e. the accepted eta is stored in ``self.eta`` and starts the next search.
 
         For a ``TVLGModel`` (whose states are [x, t] rows) pass
@@ -502,134 +376,56 @@ class KLConstrainedILQG:
         :return: the new controller and its diagnostics; on failure (also counted in ``n_failures``) the previous
             controller
         """
-        F = np.asarray(F, np.float64)
-        f = np.asarray(f, np.float64)
-        covariance = np.asarray(covariance, np.float64)
-        if F.ndim != 3:
-            raise ValueError(f"F must be (T, dx, dx + du), got {F.shape}")
-        T, dx, dxu = F.shape
-        du = dxu - dx
-        if du < 1 or f.shape != (T, dx) or covariance.shape != (T, dx, dx):
-            raise ValueError(f"inconsistent dynamics shapes: F {F.shape}, f {f.shape}, covariance {covariance.shape}")
-        _check_controller(previous, T, dx, du)
-        x0 = (np.asarray(x0_mean, np.float64), np.asarray(x0_covariance, np.float64))
-        if x0[0].shape != (dx,) or x0[1].shape != (dx, dx):
-            raise ValueError(f"x0_mean must be ({dx},) and x0_covariance ({dx}, {dx}), got {x0[0].shape}, {x0[1].shape}")
+        F, f, covariance, x0 = _validated_inputs(F, f, covariance, previous, x0_mean, x0_covariance)
+        T = F.shape[0]
         epsilon = self.epsilon
-        dynamics = (F, f, covariance)
 
         # a. the previous controller's trajectory distribution and the reward model along its mean
         nominal = linear_gaussian_forward(F, f, covariance, previous, *x0)
-
-        def fail(message: str, eta: float, n_iter: int, previous_reward: float = np.nan) -> KLStepResult:
-            self.n_steps += 1
-            self.n_failures += 1
-            result = KLStepResult(
-                previous,
-                eta,
-                0.0,
-                epsilon,
-                previous_reward,
-                previous_reward,
-                nominal.state_means,
-                nominal.state_covariances,
-                False,
-                True,
-                message,
-                n_iter,
-            )
-            self.last_result = result
-            return result
-
         inputs = (F, f, covariance, *x0)
         if not all(np.all(np.isfinite(a)) for a in inputs) or not np.all(np.isfinite(nominal.state_covariances)):
-            return fail("non-finite dynamics, initial state distribution or state covariances", self.eta, 0)
+            message = "non-finite dynamics, initial state distribution or state covariances"
+            return self._failure(previous, nominal, epsilon, message, self.eta, 0)
         x_bar, u_bar = nominal.state_means[:T], nominal.action_means
-        expansion = RewardExpansion(*(np.asarray(a, np.float64) for a in reward_expansion(x_bar.copy(), u_bar.copy())))
-        shapes = [(T,), (T, dx), (T, du), (T, dx, dx), (T, du, du), (T, du, dx)]
-        if [a.shape for a in expansion] != shapes:
-            raise ValueError(
-                f"reward_expansion returned shapes {[a.shape for a in expansion]}, expected {shapes} (r, rx, ru, rxx, "
-                "ruu, rux)"
-            )
+        expansion = _reward_expansion_along(reward_expansion, x_bar, u_bar)
         if not all(np.all(np.isfinite(a)) for a in expansion):
-            return fail("non-finite reward expansion along the previous controller's mean trajectory", self.eta, 0)
+            message = "non-finite reward expansion along the previous controller's mean trajectory"
+            return self._failure(previous, nominal, epsilon, message, self.eta, 0)
         previous_reward = expected_reward(expansion, x_bar, u_bar, nominal)
         P_bar = _precisions(previous)
 
-        # d. dual search on eta in log space
-        log_min, log_max = np.log(self.eta_min), np.log(self.eta_max)
-        log_eta = float(np.clip(np.log(self.eta), log_min, log_max))
-        lo: float | None = None  # largest log eta known to be too small (KL > epsilon, or no PD solution)
-        hi: float | None = None  # smallest log eta known to be too large (KL < epsilon)
-        points: list[tuple[float, float]] = []  # feasible (log eta, log KL - log epsilon)
-        candidates: list[_Candidate] = []
-        accepted: _Candidate | None = None
-        converged = False
-        message = ""
-        n_iter = 0
-        while n_iter < self.max_eta_iterations:
-            n_iter += 1
-            eta = float(np.exp(log_eta))
-            candidate = self._evaluate(eta, dynamics, expansion, previous, nominal, P_bar, x0)
-            if candidate is None:
-                if log_eta >= log_max:
-                    return fail(
-                        f"no negative-definite Q_uu up to eta_max={self.eta_max:g} ({n_iter} backward passes)",
-                        eta,
-                        n_iter,
-                        previous_reward,
-                    )
-                lo = log_eta if lo is None else max(lo, log_eta)
-                proposal = log_eta + np.log(10.0) if hi is None else 0.5 * (lo + hi)
-            else:
-                candidates.append(candidate)
-                kl = candidate.kl
-                if abs(kl - epsilon) <= self.kl_tolerance * epsilon:
-                    accepted, converged = candidate, True
-                    message = f"KL {kl:.4g} within {self.kl_tolerance:g} epsilon of epsilon={epsilon:.4g}"
-                    break
-                if kl < epsilon and log_eta <= log_min:
-                    accepted, converged = candidate, True
-                    message = f"constraint inactive: KL {kl:.4g} < epsilon={epsilon:.4g} at eta_min={self.eta_min:g}"
-                    break
-                if kl > epsilon and log_eta >= log_max:
-                    message = f"KL {kl:.4g} > epsilon={epsilon:.4g} even at eta_max={self.eta_max:g}"
-                    break
-                g = np.log(max(kl, 1e-300)) - np.log(epsilon)
-                if kl > epsilon:
-                    lo = log_eta if lo is None else max(lo, log_eta)
-                else:
-                    hi = log_eta if hi is None else min(hi, log_eta)
-                points.append((log_eta, float(g)))
-                # KL ~ eta^-2 for large eta (the new controller deviates from p_bar by O(1 / eta)): slope -2 by default
-                slope = -2.0
-                if len(points) >= 2:
-                    (l0, g0), (l1, g1) = points[-2], points[-1]
-                    if l1 != l0 and (g1 - g0) / (l1 - l0) < 0:
-                        slope = (g1 - g0) / (l1 - l0)
-                proposal = log_eta - float(np.clip(g / slope, -np.log(1e6), np.log(1e6)))
-            # keep the proposal inside the bracket (geometric bisection otherwise)
-            if lo is not None and hi is not None:
-                width = hi - lo
-                if not (lo + 0.01 * width < proposal < hi - 0.01 * width):
-                    proposal = 0.5 * (lo + hi)
-            elif lo is not None and proposal <= lo:
-                proposal = lo + np.log(10.0)
-            elif hi is not None and proposal >= hi:
-                proposal = hi - np.log(10.0)
-            log_eta = float(np.clip(proposal, log_min, log_max))
-        else:
-            message = f"no eta with KL within {self.kl_tolerance:g} epsilon of epsilon in {n_iter} backward passes"
+        # b.-d. dual search on eta
+        def evaluate(eta: float) -> EtaCandidate | None:
+            return self._evaluate(eta, (F, f, covariance), expansion, previous, nominal, P_bar, x0)
 
+        search = dual_search(
+            evaluate, epsilon, self.eta, self.eta_min, self.eta_max, self.kl_tolerance, self.max_eta_iterations
+        )
+        last_eta = float(np.exp(search.log_eta))
+        if search.infeasible_at_eta_max:
+            message = f"no negative-definite Q_uu up to eta_max={self.eta_max:g} ({search.n_iter} backward passes)"
+            return self._failure(previous, nominal, epsilon, message, last_eta, search.n_iter, previous_reward)
+        accepted, message = search.accepted, search.message
         if accepted is None:
-            if not candidates:  # every eta tried was infeasible, eta_max never reached
-                return fail(f"no negative-definite Q_uu found ({message})", float(np.exp(log_eta)), n_iter, previous_reward)
-            # the largest KL within the bound, else the smallest KL above it; reported as not converged
-            inside = [c for c in candidates if c.kl <= epsilon]
-            accepted = max(inside, key=lambda c: c.kl) if inside else min(candidates, key=lambda c: c.kl)
+            if not search.candidates:  # every eta tried was infeasible, eta_max never reached
+                message = f"no negative-definite Q_uu found ({message})"
+                return self._failure(previous, nominal, epsilon, message, last_eta, search.n_iter, previous_reward)
+            accepted = closest_candidate(search.candidates, epsilon)
             message += f"; returning eta={accepted.eta:.4g} with KL {accepted.kl:.4g}"
-        # e. warm start of the next search
+        new_reward = expected_reward(expansion, x_bar, u_bar, accepted.forward)
+        return self._success(accepted, epsilon, new_reward, previous_reward, search.converged, message, search.n_iter)
+
+    def _success(
+        self,
+        accepted: EtaCandidate,
+        epsilon: float,
+        new_reward: float,
+        previous_reward: float,
+        converged: bool,
+        message: str,
+        n_iter: int,
+    ) -> KLStepResult:
+        """Count a step, store its eta as the next search's start (step e.) and return its result for ``accepted``."""
         self.eta = accepted.eta
         self.n_steps += 1
         result = KLStepResult(
@@ -637,12 +433,42 @@ class KLConstrainedILQG:
             accepted.eta,
             accepted.kl,
             epsilon,
-            expected_reward(expansion, x_bar, u_bar, accepted.forward),
+            new_reward,
             previous_reward,
             accepted.forward.state_means,
             accepted.forward.state_covariances,
             converged,
             False,
+            message,
+            n_iter,
+        )
+        self.last_result = result
+        return result
+
+    def _failure(
+        self,
+        previous: LinearGaussianController,
+        nominal: LinearGaussianForward,
+        epsilon: float,
+        message: str,
+        eta: float,
+        n_iter: int,
+        previous_reward: float = np.nan,
+    ) -> KLStepResult:
+        """Count a failed step and return its result: the previous controller, KL 0, its own trajectory distribution."""
+        self.n_steps += 1
+        self.n_failures += 1
+        result = KLStepResult(
+            previous,
+            eta,
+            0.0,
+            epsilon,
+            previous_reward,
+            previous_reward,
+            nominal.state_means,
+            nominal.state_covariances,
+            False,
+            True,
             message,
             n_iter,
         )
