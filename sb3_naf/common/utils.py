@@ -1,7 +1,6 @@
 """Small utilities shared by the algorithms, controllers and callbacks."""
 
 from collections.abc import Sequence
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -9,6 +8,8 @@ import torch as th
 from stable_baselines3.common.torch_layers import CombinedExtractor, FlattenExtractor, NatureCNN
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from torch import nn
+
+from sb3_naf.common.env_util import unwrap_vec_env
 
 # Modules whose forward does not depend on `training`: when a network holds only these, switching it between
 # train and eval mode (a walk over all submodules, about 35 us for a 2x256 MLP) can be skipped.
@@ -65,15 +66,13 @@ def in_process_envs(env: VecEnv, user: str) -> list[gym.Env]:
     :param user: who needs them, for the error message
     :raise TypeError: for a VecEnv whose envs live in other processes (SubprocVecEnv)
     """
-    inner: Any = env
-    while not isinstance(inner, DummyVecEnv):
-        if not hasattr(inner, "venv"):
-            raise TypeError(
-                f"{user} reads the simulator state of each env in-process: {type(inner).__name__} is not supported "
-                "(use a DummyVecEnv)"
-            )
-        inner = inner.venv
-    return list(inner.envs)
+    _, base = unwrap_vec_env(env)
+    if not isinstance(base, DummyVecEnv):
+        raise TypeError(
+            f"{user} reads the simulator state of each env in-process: {type(base).__name__} is not supported "
+            "(use a DummyVecEnv)"
+        )
+    return list(base.envs)
 
 
 def derive_seed(seed: int | None, *keys: int) -> int | None:

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_naf.common.env_util import ActionUnits
+from sb3_naf.common.env_util import MPC_DIRECTIONS, WrapperChain
 from sb3_naf.common.utils import in_process_envs
 from sb3_naf.control.ilqg import ILQG, ILQGResult
 from sb3_naf.dynamics.base import DynamicsModel
@@ -78,7 +78,10 @@ class MPCController:
         self.envs = [e.unwrapped for e in envs]
         #: per env: simulator action units (what iLQG plans in) -> the units of the env's own (wrapped) action
         #: space, which ``predict`` returns (e.g. through a ``RescaleAction``); identity for an observation model
-        self.action_units = [(lambda u: u) if self.observation_model else ActionUnits(e, "MPCController") for e in envs]
+        self.action_units = [
+            (lambda u: u) if self.observation_model else WrapperChain(e, "MPCController", MPC_DIRECTIONS).action_from_simulator
+            for e in envs
+        ]
         self.horizon = int(horizon)
         self.iterations = int(iterations)
         self.ilqg = ILQG(model, self.horizon, max_iterations=self.iterations, **(ilqg_kwargs or {}))

@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from mujoco import rollout as mj_rollout
 
-from sb3_naf.common.env_util import WrapperTransforms
+from sb3_naf.common.env_util import STEP_DIRECTIONS, WrapperChain
 from sb3_naf.dynamics.base import (
     DynamicsModel,
     ImaginationStarts,
@@ -485,13 +485,13 @@ class MujocoModel(DynamicsModel):
         """Check now what :meth:`imagine` needs (reproducible wrappers, a spec for the private env): raises early."""
         self._imagination_setup()
 
-    def _imagination_setup(self) -> tuple[WrapperTransforms, Any, list[mujoco.MjData], EnvStepFn | None]:
+    def _imagination_setup(self) -> tuple[WrapperChain, Any, list[mujoco.MjData], EnvStepFn | None]:
         """
         The wrapper transforms, a private copy of the unwrapped env (for envs without state functions), MjDatas, and
         the env's batched replica of ``step`` where ``env_steps`` has one
         """
         if self._imagination is None:
-            transforms = WrapperTransforms(self.wrapped_env, "Imagination on the true model")
+            transforms = WrapperChain(self.wrapped_env, "Imagination on the true model", STEP_DIRECTIONS)
             private = None
             if not hasattr(self.env, "observation_from_state"):
                 spec = self.env.spec
@@ -543,7 +543,7 @@ class MujocoModel(DynamicsModel):
         return out
 
     def _imagine_batched(
-        self, starts: ImaginationStarts, policy: RolloutPolicy, length: int, transforms: WrapperTransforms
+        self, starts: ImaginationStarts, policy: RolloutPolicy, length: int, transforms: WrapperChain
     ) -> ImaginedRollouts:
 
         def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
@@ -564,7 +564,7 @@ class MujocoModel(DynamicsModel):
         starts: ImaginationStarts,
         policy: RolloutPolicy,
         length: int,
-        transforms: WrapperTransforms,
+        transforms: WrapperChain,
         private: Any,
         datas: list[mujoco.MjData],
         replica: EnvStepFn | None,
