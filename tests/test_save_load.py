@@ -215,3 +215,39 @@ def test_failed_save_keeps_existing_file(tmp_path, small_kwargs, observations, m
     assert path.read_bytes() == content
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]  # no temporary file left behind
     NAF.load(path).predict(observations)
+
+
+@pytest.mark.parametrize(
+    "kind, expected",
+    [
+        ("empty", "it is empty"),
+        ("truncated", "truncated"),
+        ("replay_buffer", "model.load_replay_buffer"),
+        ("text", "not a model file saved by SB3"),
+    ],
+)
+def test_load_of_a_file_that_is_not_a_model_says_what_it_is(tmp_path, small_kwargs, kind, expected):
+    model = NAF("MlpPolicy", make_env(), seed=0, **small_kwargs)
+    model.learn(total_timesteps=60)
+    good = tmp_path / "model.zip"
+    model.save(good)
+    path = tmp_path / "bad.zip"
+    if kind == "empty":
+        path.write_bytes(b"")
+    elif kind == "truncated":
+        path.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    elif kind == "replay_buffer":
+        model.save_replay_buffer(path)  # a pickle, whatever its name
+    else:
+        path.write_text("<html>404 Not Found</html>")
+    with pytest.raises(ValueError, match=expected) as info:
+        NAF.load(path)
+    assert str(path) in str(info.value) and "NAF.load" in str(info.value)
+    with pytest.raises(ValueError, match=expected):  # the ".zip" left out, as SB3 allows
+        NAF.load(tmp_path / "bad")
+    NAF.load(good)  # a good archive still loads
+
+
+def test_load_of_a_missing_file_keeps_sb3s_error(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        NAF.load(tmp_path / "missing.zip")

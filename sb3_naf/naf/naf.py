@@ -1,15 +1,10 @@
 """Normalized Advantage Functions (Gu, Lillicrap, Sutskever, Levine, ICML 2016), Algorithm 1."""
 
-import difflib
-import importlib
 import io
-import os
 import pathlib
-import warnings
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -22,13 +17,14 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name
-from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_naf.common import zoo_defaults
 from sb3_naf.common.naf_math import advantage, mu_saturation_penalty, td_target
 from sb3_naf.common.noise import PrecisionOUNoise
+from sb3_naf.common.save_util import atomic_save, check_model_archive, describe_unloadable, is_not_a_zip_error
 from sb3_naf.common.utils import derive_seed, polyak_update_
+from sb3_naf.naf.literal import announce_default_budget, progress_bar_available, resolve_policy_and_env
 from sb3_naf.naf.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, NAFNetwork, NAFPolicy
 
 SelfNAF = TypeVar("SelfNAF", bound="NAF")
@@ -38,16 +34,6 @@ LOSSES = ("mse", "huber")
 
 class NonFiniteLossError(FloatingPointError):
     """Raised when the NAF loss becomes NaN or infinite, before the optimizer applies it."""
-
-
-def _progress_bar_available() -> bool:
-    """Whether SB3's ``progress_bar=True`` can run: its ``ProgressBarCallback`` needs both tqdm and rich."""
-    try:
-        importlib.import_module("tqdm.rich")
-        importlib.import_module("rich")
-    except ImportError:
-        return False
-    return True
 
 
 class NAF(OffPolicyAlgorithm):
@@ -158,7 +144,9 @@ class NAF(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        policy_spec, train_env, literal_form = self._resolve_policy_and_env(policy, env, verbose, _init_setup_model)
+        policy_spec, train_env, literal_form = resolve_policy_and_env(
+            self.policy_aliases, policy, env, verbose, _init_setup_model
+        )
         #: Built as ``NAF(env)``: then ``learn()`` shows a progress bar unless told otherwise (saved with the model).
         self.literal_form = literal_form
         # Check the action space before SB3's own (bare) assertions run in BaseAlgorithm.__init__.
@@ -213,61 +201,6 @@ class NAF(OffPolicyAlgorithm):
 
         if _init_setup_model:
             self._setup_model()
-
-    @classmethod
-    def _resolve_policy_and_env(
-        cls, policy: Any, env: Any, verbose: int, init_setup_model: bool
-    ) -> tuple[str | type[BasePolicy], GymEnv | str | None, bool]:
-        """
-        Read ``NAF(policy, env)`` as SB3's form or as the literal ``NAF(env)``; refuse what is ambiguous.
-
-        :param policy: first argument: a policy alias or class, or an env (id, ``gym.Env``, ``VecEnv``)
-        :param env: second argument: an env, an env id or ``None``
-        :param verbose: verbosity, for making an env from its id
-        :param init_setup_model: ``False`` in :meth:`load`, which passes ``env=None`` and sets the env later
-        :return: ``(policy, env, literal_form)``; in the literal form the env is made here (its observation space
-            picks the policy)
-        """
-        aliases = ", ".join(repr(name) for name in cls.policy_aliases)
-        policy_is_env = isinstance(policy, (gym.Env, VecEnv)) or (
-            isinstance(policy, str) and policy not in cls.policy_aliases and policy in gym.envs.registry
-        )
-        env_is_alias = isinstance(env, str) and env in cls.policy_aliases
-        if policy_is_env or env_is_alias:
-            if env_is_alias:
-                raise ValueError(
-                    f"NAF got the policy {env!r} as env: the arguments are in the wrong order, "
-                    f"write NAF({env!r}, env) (or NAF(env) alone for MlpPolicy)"
-                )
-            if env is not None:
-                raise ValueError(
-                    f"NAF got two envs, policy={policy!r} and env={env!r}: pass one, either alone as NAF(env) "
-                    "(MlpPolicy) or with a policy as NAF('MlpPolicy', env)"
-                )
-            made_env = maybe_make_env(policy, verbose)
-            dict_obs = isinstance(made_env.observation_space, spaces.Dict)
-            return ("MultiInputPolicy" if dict_obs else "MlpPolicy"), made_env, True
-        if isinstance(policy, str) and policy not in cls.policy_aliases:
-            # Neither a policy alias nor a registered env id: point to the nearest of both.
-            close = difflib.get_close_matches(policy, [*cls.policy_aliases, *gym.envs.registry], n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            if env is not None:
-                raise ValueError(
-                    f"Policy {policy} unknown{hint}: NAF's policies are {aliases} or a NAFPolicy subclass. "
-                    "To train on a registered env with MlpPolicy, pass the env alone: NAF(env), e.g. NAF('Reacher-v5')"
-                )
-            raise ValueError(
-                f"{policy!r} is neither a NAF policy ({aliases}) nor a registered Gymnasium env id{hint}. "
-                "For another package's envs, register them first (e.g. `import gymnasium_robotics` and "
-                "`gym.register_envs(gymnasium_robotics)`), then NAF('FetchReach-v4', ...)"
-            )
-        if env is None and init_setup_model:
-            name = repr(policy) if isinstance(policy, str) else getattr(policy, "__name__", repr(policy))
-            raise ValueError(
-                f"NAF({name}) needs an env to build the networks: NAF({name}, env), "
-                "or the env alone, NAF(env), for MlpPolicy"
-            )
-        return policy, env, False
 
     @staticmethod
     def _check_action_space(action_space: spaces.Space) -> None:
@@ -543,35 +476,6 @@ class NAF(OffPolicyAlgorithm):
         spec = self.env.get_attr("spec", indices=[0])[0]
         return zoo_defaults.default_total_timesteps(spec.id if spec is not None else None)
 
-    def _announce_default_budget(self, total_timesteps: int) -> None:
-        """
-        ``learn()`` without a budget says what it runs, in the literal form ``NAF(env)`` or with ``verbose >= 1`` (to
-        stdout, also when it is not a terminal): the budget and where it comes from, the updates per env step and
-        torch's threads. A known env id brings the budget of ``zoo_configs/naf.yml`` only, not the rest of its entry.
-        """
-        if self.verbose == 0 and not self.literal_form:
-            return
-        assert self.env is not None
-        spec = self.env.get_attr("spec", indices=[0])[0]
-        env_id = spec.id if spec is not None else None
-        source = (
-            "zoo_configs/naf.yml's n_timesteps"
-            if env_id in zoo_defaults.NAF_N_TIMESTEPS
-            else f"the fallback for envs without a zoo entry ({zoo_defaults.FALLBACK_TOTAL_TIMESTEPS})"
-        )
-        threads = th.get_num_threads()
-        advice = (
-            f"; torch uses {threads} threads: torch.set_num_threads(1) is often faster for networks this small"
-            if threads > 1
-            else ""
-        )
-        print(
-            f"NAF: {total_timesteps} env steps on {env_id or type(self.env).__name__} ({source}; only the budget, "
-            f"not the zoo entry's other hyperparameters), {self.gradient_steps} gradient steps per env step{advice}. "
-            "Pass total_timesteps to learn() to change it.",
-            flush=True,
-        )
-
     def learn(
         self: SelfNAF,
         total_timesteps: int | None = None,
@@ -595,9 +499,10 @@ class NAF(OffPolicyAlgorithm):
         """
         if total_timesteps is None:
             total_timesteps = self.default_total_timesteps()
-            self._announce_default_budget(total_timesteps)
+            if self.verbose >= 1 or self.literal_form:
+                announce_default_budget(self, total_timesteps)
         if progress_bar is None:
-            progress_bar = self.literal_form and _progress_bar_available()
+            progress_bar = self.literal_form and progress_bar_available()
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -614,12 +519,8 @@ class NAF(OffPolicyAlgorithm):
         include: Iterable[str] | None = None,
     ) -> None:
         """
-        Save the model like SB3 (a zip file, ``.zip`` appended when the path has no suffix), atomically.
-
-        The archive is built in memory and moved into place with ``os.replace``: if saving fails (an unpicklable
-        attribute, a full disk), an existing file at ``path`` is left intact instead of being truncated. The path is
-        corrected as SB3's ``save_util.open_path`` does it, with its warnings: where a folder has the archive's name,
-        the archive goes to ``<path>_2`` (repeatedly); missing parent folders are created.
+        Save the model like SB3 (a zip file, ``.zip`` appended when the path has no suffix), atomically: see
+        :func:`sb3_naf.common.save_util.atomic_save` (a failed save leaves an existing file at ``path`` intact).
 
         :param path: path to the file, or a file-like object (written directly)
         :param exclude: names of parameters that should be excluded in addition to the default ones
@@ -628,24 +529,47 @@ class NAF(OffPolicyAlgorithm):
         if isinstance(path, io.BufferedIOBase):
             super().save(path, exclude=exclude, include=include)
             return
-        target = pathlib.Path(path)
-        if target.suffix == "":
-            target = pathlib.Path(f"{target}.zip")
-        # SB3 saves beside a folder in the way; os.replace onto it would raise IsADirectoryError after the work
-        while target.is_dir():
-            warnings.warn(f"Path '{target}' is a folder. Will save instead to {target}_2")
-            target = pathlib.Path(f"{target}_2")
-        archive = io.BytesIO()
-        super().save(archive, exclude=exclude, include=include)
-        if not target.parent.exists():
-            warnings.warn(f"Path '{target.parent}' does not exist. Will create it.")
-            target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        atomic_save(path, lambda archive: super(NAF, self).save(archive, exclude=exclude, include=include))
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfNAF],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfNAF:
+        """
+        Load a model saved with :meth:`save`, as SB3's ``load``; a file that is not a model archive (empty,
+        truncated, a replay buffer pickle) raises a ``ValueError`` that says which and what to do.
+
+        :param path: path to the file (``.zip`` may be left out), or a file-like object
+        :param env: the env to run the loaded model on (checked against the saved spaces); ``None`` to set it later
+        :param device: device on which the model is loaded
+        :param custom_objects: objects to replace on load, as in SB3 (e.g. ``{"learning_rate": 0.0}``)
+        :param print_system_info: whether to print the system info of the saved model and of this machine
+        :param force_reset: reset the env before the next ``learn`` (SB3's default, avoids unexpected behaviour)
+        :param kwargs: attributes to set on the model after loading
+        :return: the loaded model
+        """
+        check_model_archive(path, cls.__name__)
         try:
-            tmp.write_bytes(archive.getvalue())
-            os.replace(tmp, target)
-        finally:
-            tmp.unlink(missing_ok=True)
+            return super().load(  # type: ignore[return-value]
+                path,
+                env=env,
+                device=device,
+                custom_objects=custom_objects,
+                print_system_info=print_system_info,
+                force_reset=force_reset,
+                **kwargs,
+            )
+        except ValueError as error:
+            if is_not_a_zip_error(error):
+                raise ValueError(describe_unloadable(path, cls.__name__)) from error
+            raise
 
     def _excluded_save_params(self) -> list[str]:
         return [
