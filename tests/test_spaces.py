@@ -22,9 +22,9 @@ from sb3_naf.common.noise import PrecisionOUNoise
 SPACES = {
     "2x2": spaces.Box(-1.0, 1.0, (2, 2), np.float32),
     # different bounds per entry, so that a scaling bug or an entry permutation shows
-    "2x2-bounds": spaces.Box(np.array([[-2.0, 0.0], [-1.0, 1.0]]), np.array([[2.0, 1.0], [3.0, 5.0]]), dtype=np.float32),
+    "2x2-bounds": spaces.Box(np.array([[-2.0, 0.0], [-1.0, 1.0]], np.float32), np.array([[2.0, 1.0], [3.0, 5.0]], np.float32)),
     "1x2x2": spaces.Box(-0.5, 0.5, (1, 2, 2), np.float32),
-    "3": spaces.Box(np.array([-2.0, 0.0, -1.0]), np.array([2.0, 1.0, 3.0]), dtype=np.float32),
+    "3": spaces.Box(np.array([-2.0, 0.0, -1.0], np.float32), np.array([2.0, 1.0, 3.0], np.float32)),
 }
 
 
