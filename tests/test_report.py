@@ -216,10 +216,8 @@ def test_every_difference_reference_is_in_the_code() -> None:
 
 
 def test_paper_table2_numbers_match_the_appendix() -> None:
-    appendix = ROOT.parent / "shared" / "paper" / "naf_appendix.md"
-    if not appendix.exists():
-        pytest.skip(f"{appendix} not present")
-    lines = appendix.read_text().splitlines()
+    # the appendix's Table 2, as the paper prints it (tests/data carries it: the test needs nothing outside the repo)
+    lines = (ROOT / "tests" / "data" / "naf_appendix_table2.tsv").read_text().splitlines()
     for domain, columns in report.PAPER_TABLE2.items():
         index = next(i for i, line in enumerate(lines) if line.split("\t")[0] == domain and len(line.split("\t")) == 6)
         assert lines[index].split("\t")[1:] == [best for best, _ in columns.values()], domain
