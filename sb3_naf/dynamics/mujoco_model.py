@@ -1,11 +1,11 @@
 """
 The true simulator as a :class:`~sb3_naf.dynamics.DynamicsModel`: batched env steps through ``mujoco.rollout`` on
 private ``MjData`` (the env being trained is never touched), Jacobians by batched centred finite differences of the
-whole env step, and the env's reward as a function of states.
+whole env step, and the env's reward as a function of states. Its imagination rollouts are in
+:mod:`~sb3_naf.dynamics.mujoco_imagination`.
 """
 
 import contextlib
-import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from mujoco import rollout as mj_rollout
 
-from sb3_naf.common.env_util import STEP_DIRECTIONS, WrapperChain
+from sb3_naf.dynamics import mujoco_imagination
 from sb3_naf.dynamics.base import (
     DynamicsModel,
     ImaginationStarts,
@@ -22,16 +22,13 @@ from sb3_naf.dynamics.base import (
     RewardExpansion,
     RolloutPolicy,
     StepResult,
-    closed_loop_rollouts,
 )
-from sb3_naf.dynamics.env_steps import EnvStepFn, exact_step_function
+from sb3_naf.dynamics.env_steps import EnvStepFn
+from sb3_naf.dynamics.mujoco_imagination import RECORD_SPEC
 from sb3_naf.dynamics.rewards import StateRewardFn, TerminationFn, state_reward_functions
 
 #: The state layout: what ``mujoco.rollout`` carries between steps (time, qpos, qvel, act, plugin state).
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-#: What imagination records of a real env: the full integration state (FULLPHYSICS + controls, warm start, ...),
-#: with which a second MjData reproduces the real env's next step bit for bit.
-RECORD_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 class MujocoModel(DynamicsModel):
@@ -483,27 +480,7 @@ class MujocoModel(DynamicsModel):
 
     def prepare_imagination(self) -> None:
         """Check now what :meth:`imagine` needs (reproducible wrappers, a spec for the private env): raises early."""
-        self._imagination_setup()
-
-    def _imagination_setup(self) -> tuple[WrapperChain, Any, list[mujoco.MjData], EnvStepFn | None]:
-        """
-        The wrapper transforms, a private copy of the unwrapped env (for envs without state functions), MjDatas, and
-        the env's batched replica of ``step`` where ``env_steps`` has one
-        """
-        if self._imagination is None:
-            transforms = WrapperChain(self.wrapped_env, "Imagination on the true model", STEP_DIRECTIONS)
-            private = None
-            if not hasattr(self.env, "observation_from_state"):
-                spec = self.env.spec
-                if spec is None:
-                    raise ValueError(
-                        f"Imagination on the true model steps a private copy of {type(self.env).__name__}, which is made "
-                        "from its Gymnasium spec: make the env with gym.make"
-                    )
-                private = gym.make(dataclasses.replace(spec, additional_wrappers=())).unwrapped
-                private.reset(seed=0)
-            self._imagination = (transforms, private, [], exact_step_function(self.env) if private is not None else None)
-        return self._imagination
+        mujoco_imagination.setup(self)
 
     def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
         """
@@ -528,10 +505,10 @@ class MujocoModel(DynamicsModel):
         """
         if starts.records is None:
             raise ValueError("MujocoModel.imagine needs the recorded simulator states of the starts (record_state)")
-        transforms, private, datas, replica = self._imagination_setup()
+        transforms, private, datas, replica = mujoco_imagination.setup(self)
         if private is None:
-            return self._imagine_batched(starts, policy, length, transforms)
-        return self._imagine_exact(starts, policy, length, transforms, private, datas, replica)
+            return mujoco_imagination.imagine_batched(self, starts, policy, length, transforms)
+        return mujoco_imagination.imagine_exact(self, starts, policy, length, transforms, private, datas, replica)
 
     def _full_states(self, records: np.ndarray) -> np.ndarray:
         """(m, record_dim) integration states -> (m, state_dim) FULLPHYSICS states"""
@@ -540,93 +517,6 @@ class MujocoModel(DynamicsModel):
         for i, record in enumerate(records):
             mujoco.mj_setState(self.model, data, record, RECORD_SPEC)
             mujoco.mj_getState(self.model, data, out[i], STATE_SPEC)
-        return out
-
-    def _imagine_batched(
-        self, starts: ImaginationStarts, policy: RolloutPolicy, length: int, transforms: WrapperChain
-    ) -> ImaginedRollouts:
-
-        def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
-            sim_actions = actions if transforms.identity else np.stack([transforms.action_to_simulator(a) for a in actions])
-            result = self.step(states, sim_actions)
-            next_obs = self.env.observation_from_state(result.next_states)  # type: ignore[attr-defined]
-            if transforms.identity:
-                return next_obs, result
-            next_obs = np.stack([transforms.observation_from_simulator(o) for o in next_obs])
-            rewards = np.array([transforms.reward_from_simulator(r) for r in result.rewards])
-            return next_obs, StepResult(result.next_states, rewards, result.terminated)
-
-        states = self._full_states(np.asarray(starts.records))
-        return closed_loop_rollouts(starts.observations, states, policy, length, self.action_dim, step)
-
-    def _imagine_exact(
-        self,
-        starts: ImaginationStarts,
-        policy: RolloutPolicy,
-        length: int,
-        transforms: WrapperChain,
-        private: Any,
-        datas: list[mujoco.MjData],
-        replica: EnvStepFn | None,
-    ) -> ImaginedRollouts:
-        obs = np.array(starts.observations, dtype=np.float64)  # a copy: rollouts advance it
-        m = len(obs)
-        while len(datas) < m:
-            datas.append(mujoco.MjData(self.model))
-        records = np.asarray(starts.records)
-        is_reset = np.zeros(m, dtype=bool) if starts.is_reset is None else np.asarray(starts.is_reset, dtype=bool)
-        if not np.all(is_reset) and (starts.previous_records is None or starts.previous_actions is None):
-            raise ValueError("MujocoModel.imagine needs previous_records and previous_actions for starts after a step")
-        own_data = private.data
-        dtype = self.wrapped_env.action_space.dtype
-
-        def simulate(idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            """One env step of MjDatas ``idx`` with ``actions`` (wrapped env units): (obs, rewards, terminated)."""
-            # in the action space's dtype, as SB3 steps the env (Reacher-v5's control cost is computed in it), then
-            # in what the action wrappers make of it
-            sim_actions = np.asarray(actions).astype(dtype)
-            if not transforms.identity:
-                sim_actions = np.stack([np.asarray(transforms.action_to_simulator(a)) for a in sim_actions])
-            if replica is not None:  # the env's step replicated over all rollouts (env_steps.py)
-                next_obs, rewards, terminated = replica([datas[i] for i in idx.tolist()], sim_actions)
-            else:
-                steps = []
-                for j, i in enumerate(idx.tolist()):
-                    private.data = datas[i]
-                    steps.append(private.step(sim_actions[j])[:3])
-                next_obs = np.stack([np.asarray(o, dtype=np.float64) for o, _, _ in steps])
-                rewards = np.array([r for _, r, _ in steps], dtype=np.float64)
-                terminated = np.array([t for _, _, t in steps], dtype=bool)
-            if not transforms.identity:
-                next_obs = np.stack([transforms.observation_from_simulator(o) for o in next_obs])
-                rewards = np.array([transforms.reward_from_simulator(r) for r in rewards])
-            return next_obs, rewards, terminated
-
-        try:
-            # Put each MjData into the real env's condition after the step that produced its start observation.
-            for i in np.flatnonzero(is_reset):  # a reset sets the state and runs mj_forward (MujocoEnv.set_state)
-                mujoco.mj_setState(self.model, datas[i], records[i], RECORD_SPEC)
-                mujoco.mj_forward(self.model, datas[i])
-            after_step = np.flatnonzero(~is_reset)
-            if len(after_step):
-                for i in after_step:
-                    mujoco.mj_setState(self.model, datas[i], starts.previous_records[i], RECORD_SPEC)  # type: ignore[index]
-                replayed, _, _ = simulate(after_step, np.asarray(starts.previous_actions)[after_step])  # type: ignore[index]
-                if not np.allclose(replayed, obs[after_step], rtol=1e-6, atol=1e-6):
-                    raise ValueError(
-                        f"Replaying the recorded step of {type(self.env).__name__} does not reproduce the recorded "
-                        "observation: the env has state outside MuJoCo's (randomness or Python attributes in step), so "
-                        "imagination on the true model cannot reproduce it"
-                    )
-
-            def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
-                # each rollout's MjData carries its simulator state (states here are unused placeholders)
-                next_obs, rewards, terminated = simulate(idx, actions)
-                return next_obs, StepResult(states, rewards, terminated)
-
-            out = closed_loop_rollouts(obs, np.zeros((m, 1)), policy, length, self.action_dim, step)
-        finally:
-            private.data = own_data
         return out
 
     def close(self) -> None:

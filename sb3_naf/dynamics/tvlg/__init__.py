@@ -16,18 +16,13 @@ and Jacobians ignore the time entry (``tangent_dim = obs_dim``). Actions are in 
 
 The package: :mod:`~sb3_naf.dynamics.tvlg.gaussian` (the Gaussian algebra and the mixture prior),
 :mod:`~sb3_naf.dynamics.tvlg.reward_fit` (the quadratic reward fit), :mod:`~sb3_naf.dynamics.tvlg.fit` (the fit,
-:meth:`TVLGModel.fit`) and :mod:`~sb3_naf.dynamics.tvlg.model` (:class:`TVLGModel` and its save / load).
+:meth:`TVLGModel.fit`), :mod:`~sb3_naf.dynamics.tvlg.persistence` (its save file) and
+:mod:`~sb3_naf.dynamics.tvlg.model` (:class:`TVLGModel`).
 """
 
 from sb3_naf.dynamics.tvlg.gaussian import condition_gaussian, fit_gaussian_mixture, make_positive_definite
-from sb3_naf.dynamics.tvlg.model import (
-    PRIORS,
-    SAVE_FORMAT,
-    ObservationRewardFn,
-    ObservationTerminationFn,
-    TVLGModel,
-    no_terminations,
-)
+from sb3_naf.dynamics.tvlg.model import PRIORS, ObservationRewardFn, ObservationTerminationFn, TVLGModel, no_terminations
+from sb3_naf.dynamics.tvlg.persistence import SAVE_FORMAT
 from sb3_naf.dynamics.tvlg.reward_fit import fit_quadratic_reward
 
 __all__ = [

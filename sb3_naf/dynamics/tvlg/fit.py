@@ -1,7 +1,8 @@
 """
 The fit of :class:`~sb3_naf.dynamics.TVLGModel`: (F_t, f_t, Sigma_t) on N time-aligned episodes with the
 Normal-inverse-Wishart prior, the Gaussian of the first observations and the quadratic reward, into the model's
-fitted arrays. The functions here are the model's methods (``TVLGModel.fit = fit``, ...): ``self`` is the model.
+fitted arrays. The functions here are the model's methods (``TVLGModel.fit = fit``, ...) or steps of :func:`fit`:
+``self`` is the model.
 """
 
 import warnings
@@ -82,9 +83,7 @@ def fit(
     :return: self
     """
     obs, act, rew, valid = self._check_data(observations, actions, rewards, lengths)
-    horizon = valid.shape[1]
-    dx, du = self.observation_dim, self.action_dim
-    p = dx + du
+    p = self.observation_dim + self.action_dim
     floor = max(self.ridge, 1e-10)
 
     # y = [x_t; u_t; x_{t+1}] per episode and time step, zeroed where invalid (so NaN padding never propagates).
@@ -98,48 +97,15 @@ def fit(
 
     # The pooled Gaussian: the global prior and the linear fit of the time steps without data.
     mu_global, sigma_global = _moments(points)
-    global_F, global_f, global_cov = condition_gaussian(mu_global, sigma_global, p, self.ridge, floor)
-
-    # Empirical moments at each t over the episodes valid at t (biased, 1/N_t).
-    n_t = np.maximum(counts, 1).astype(np.float64)
-    mu_hat = y.sum(axis=0) / n_t[:, None]  # (T, dy)
-    centred = np.where(valid[..., None], y - mu_hat[None], 0.0)
-    per_t = np.ascontiguousarray(centred.transpose(1, 0, 2))  # (T, N, dy)
-    s_hat = np.swapaxes(per_t, 1, 2) @ per_t / n_t[:, None, None]  # (T, dy, dy)
-
-    if self.prior is None:
-        sigma = s_hat
-    else:
-        n0 = m = self.prior_strength
-        if self.prior == "global":
-            mu0 = np.broadcast_to(mu_global, mu_hat.shape)
-            phi = n0 * np.broadcast_to(sigma_global, s_hat.shape)
-        else:
-            mu0, sigma0 = self._mixture_prior(points, times, counts)
-            phi = n0 * sigma0
-        # NIW posterior (Levine & Abbeel 2014): the prior's n0 pseudo-samples of covariance Phi / n0, and
-        # the spread between the empirical mean and the prior mean, weighted N m / (N + m).
-        nn = n_t[:, None, None]
-        d = mu_hat - mu0
-        sigma = (nn * s_hat + phi + (nn * m / (nn + m)) * d[:, :, None] * d[:, None, :]) / (nn + n0)
+    global_fit = condition_gaussian(mu_global, sigma_global, p, self.ridge, floor)
+    mu_hat, sigma = _posterior_moments(self, y, valid, counts, points, times, mu_global, sigma_global)
     F, f, cov = condition_gaussian(mu_hat, sigma, p, self.ridge, floor)
     empty = counts == 0
-    F[empty], f[empty], cov[empty] = global_F, global_f, global_cov
+    F[empty], f[empty], cov[empty] = global_fit
 
     self._reset_fit()
-    self.horizon = horizon
-    # C-contiguous, as load() gives them back: the batched products then sum in the same order (exact copies).
-    self.F, self.f, self.covariance = np.ascontiguousarray(F), np.ascontiguousarray(f), np.ascontiguousarray(cov)
-    self.counts = counts.astype(np.int64)
-    self.global_F, self.global_f = np.ascontiguousarray(global_F), np.ascontiguousarray(global_f)
-    self.global_covariance = np.ascontiguousarray(global_cov)
-    # x_0 ~ N(mean, covariance), its eigenvalues floored relative to the spread of all observations: a fixed start
-    # (or one episode) gets floor x that scale. (An absolute ridge of 1e-6 I was not scale-free: it swamped the
-    # start spread of observations of scale 1e-4.)
-    x0_mean, x0_cov = _moments(obs[:, 0])
-    obs_scale = np.max(np.abs(np.linalg.eigvalsh(sigma_global[:dx, :dx])))
-    self.x0_mean = x0_mean
-    self.x0_covariance = make_positive_definite(x0_cov, floor, obs_scale)
+    _set_dynamics(self, (F, f, cov), global_fit, counts)
+    _fit_start(self, obs[:, 0], sigma_global, floor)
     if self.reward_fn is None and rew is not None:
         c, g, h, rmse = fit_quadratic_reward(points[:, :p], rew[episodes, times], self.reward_ridge)
         self.reward_quadratic = True
@@ -150,12 +116,95 @@ def fit(
     return self
 
 
+def _posterior_moments(
+    self: "TVLGModel",
+    y: np.ndarray,
+    valid: np.ndarray,
+    counts: np.ndarray,
+    points: np.ndarray,
+    times: np.ndarray,
+    mu_global: np.ndarray,
+    sigma_global: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    The Gaussian of y at each t: the empirical mean, and the NIW posterior covariance under the model's prior (the
+    biased empirical covariance without one).
+
+    :param y: (N, T, dy) [x_t; u_t; x_{t+1}], zero where invalid
+    :param valid: (N, T) the valid transitions
+    :param counts: (T,) episodes valid at each t
+    :param points: (M, dy) the pooled valid transitions
+    :param times: (M,) their time indices
+    :param mu_global: (dy,) mean of the pooled transitions
+    :param sigma_global: (dy, dy) their biased covariance
+    :return: mu_hat (T, dy), Sigma (T, dy, dy)
+    """
+    # Empirical moments at each t over the episodes valid at t (biased, 1/N_t).
+    n_t = np.maximum(counts, 1).astype(np.float64)
+    mu_hat = y.sum(axis=0) / n_t[:, None]  # (T, dy)
+    centred = np.where(valid[..., None], y - mu_hat[None], 0.0)
+    per_t = np.ascontiguousarray(centred.transpose(1, 0, 2))  # (T, N, dy)
+    s_hat = np.swapaxes(per_t, 1, 2) @ per_t / n_t[:, None, None]  # (T, dy, dy)
+    if self.prior is None:
+        return mu_hat, s_hat
+    n0 = m = self.prior_strength
+    if self.prior == "global":
+        mu0 = np.broadcast_to(mu_global, mu_hat.shape)
+        phi = n0 * np.broadcast_to(sigma_global, s_hat.shape)
+    else:
+        mu0, sigma0 = self._mixture_prior(points, times, counts)
+        phi = n0 * sigma0
+    # NIW posterior (Levine & Abbeel 2014): the prior's n0 pseudo-samples of covariance Phi / n0, and
+    # the spread between the empirical mean and the prior mean, weighted N m / (N + m).
+    nn = n_t[:, None, None]
+    d = mu_hat - mu0
+    return mu_hat, (nn * s_hat + phi + (nn * m / (nn + m)) * d[:, :, None] * d[:, None, :]) / (nn + n0)
+
+
+def _set_dynamics(
+    self: "TVLGModel",
+    dynamics: tuple[np.ndarray, np.ndarray, np.ndarray],
+    global_fit: tuple[np.ndarray, np.ndarray, np.ndarray],
+    counts: np.ndarray,
+) -> None:
+    """
+    Store the fitted (F_t, f_t, Sigma_t) and the pooled fit in the model.
+
+    :param dynamics: F (T, dx, dx + du), f (T, dx), Sigma (T, dx, dx)
+    :param global_fit: F (dx, dx + du), f (dx,), Sigma (dx, dx) of the pooled transitions
+    :param counts: (T,) episodes valid at each t
+    """
+    F, f, cov = dynamics
+    global_F, global_f, global_cov = global_fit
+    self.horizon = len(counts)
+    # C-contiguous, as load() gives them back: the batched products then sum in the same order (exact copies).
+    self.F, self.f, self.covariance = np.ascontiguousarray(F), np.ascontiguousarray(f), np.ascontiguousarray(cov)
+    self.counts = counts.astype(np.int64)
+    self.global_F, self.global_f = np.ascontiguousarray(global_F), np.ascontiguousarray(global_f)
+    self.global_covariance = np.ascontiguousarray(global_cov)
+
+
+def _fit_start(self: "TVLGModel", first_observations: np.ndarray, sigma_global: np.ndarray, floor: float) -> None:
+    """
+    x_0 ~ N(mean, covariance), its eigenvalues floored relative to the spread of all observations: a fixed start
+    (or one episode) gets floor x that scale.
+
+    :param first_observations: (N, dx) x_0 of each episode
+    :param sigma_global: (dy, dy) covariance of the pooled transitions (its [x; x] block gives the scale)
+    :param floor: the relative eigenvalue floor
+    """
+    dx = self.observation_dim
+    x0_mean, x0_cov = _moments(first_observations)
+    obs_scale = np.max(np.abs(np.linalg.eigvalsh(sigma_global[:dx, :dx])))
+    self.x0_mean = x0_mean
+    self.x0_covariance = make_positive_definite(x0_cov, floor, obs_scale)
+
+
 def _warn_rank_deficient(self, counts: np.ndarray) -> None:
     """
     ``prior=None``: warn about the time steps with too few episodes for a meaningful fit. With N_t <= dx + du
     episodes the [x; u] covariance is singular (F_t is the ridge's, shrunk to 0 off the data's span); with
     N_t = dx + du + 1 the fit interpolates the points exactly and Sigma_t has no residual left (it is the floor).
-    (Silent before: with dx = 6, du = 2, N = 2, F errors of about 90 and covariances at the floor.)
     Time steps without any episode use the pooled fit and are not reported.
 
     :param counts: (T,) episodes valid at each t

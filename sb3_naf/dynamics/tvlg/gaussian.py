@@ -39,12 +39,10 @@ def condition_gaussian(
     F = Sigma_{x'z} (Sigma_zz + Lambda)^{-1}, f = mu_{x'} - F mu_z, Sigma = Sigma_{x'x'} - F (Sigma_zz + Lambda) F^T
     (Levine & Abbeel 2014; the ridge keeps a rank-deficient Sigma_zz invertible).
 
-    The ridge is relative to each input's variance: Lambda = ridge diag(max(Sigma_zz,ii, 1e-6 mean_j Sigma_zz,jj)).
-    An absolute ridge (cbfinn/gps adds 1e-6 I) biases F wherever the inputs vary little: on a double integrator from
-    a nearly fixed start (state standard deviations of 0.003-0.03 under a converged controller), 1e-6 I gave errors of
-    0.03-0.15 in the fitted A against 8e-4 for least squares, and KL-iLQG then converged to the wrong gains
-    (tests/test_learned_models.py); the relative ridge is scale-free. Inputs that never vary (a fixed target in the
-    observation) get the 1e-6 mean-variance floor, which keeps the solve well posed and their columns of F at zero.
+    The ridge is relative to each input's variance: Lambda = ridge diag(max(Sigma_zz,ii, 1e-6 mean_j Sigma_zz,jj)),
+    which is scale-free, where an absolute ridge (cbfinn/gps adds 1e-6 I) biases F wherever the inputs vary little
+    (tests/test_learned_models.py). Inputs that never vary (a fixed target in the observation) get the 1e-6
+    mean-variance floor, which keeps the solve well posed and their columns of F at zero.
 
     :param mean: (..., d)
     :param covariance: (..., d, d)
