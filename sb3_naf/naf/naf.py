@@ -180,14 +180,7 @@ class NAF(OffPolicyAlgorithm):
             supported_action_spaces=None,
             support_multi_env=True,
         )
-        if loss not in LOSSES:
-            raise ValueError(f"Unknown loss {loss!r}: NAF supports {LOSSES}")
-        if not 0.0 <= tau <= 1.0:
-            raise ValueError(f"tau must be in [0, 1], got {tau}")
-        if max_grad_norm is not None and max_grad_norm <= 0:
-            raise ValueError(f"max_grad_norm must be positive or None, got {max_grad_norm}")
-        if mu_penalty_coef < 0:
-            raise ValueError(f"mu_penalty_coef must be >= 0, got {mu_penalty_coef}")
+        self._check_arguments(loss, tau, max_grad_norm, mu_penalty_coef)
         self.loss = loss
         self.huber_delta = huber_delta
         self.max_grad_norm = max_grad_norm
@@ -201,6 +194,23 @@ class NAF(OffPolicyAlgorithm):
 
         if _init_setup_model:
             self._setup_model()
+
+    @staticmethod
+    def _check_arguments(loss: str, tau: float, max_grad_norm: float | None, mu_penalty_coef: float) -> None:
+        """
+        Check the loss and update arguments of :class:`NAF` (in this order).
+
+        :raises ValueError: for an unknown ``loss``, ``tau`` outside [0, 1], ``max_grad_norm <= 0`` or a negative
+            ``mu_penalty_coef``
+        """
+        if loss not in LOSSES:
+            raise ValueError(f"Unknown loss {loss!r}: NAF supports {LOSSES}")
+        if not 0.0 <= tau <= 1.0:
+            raise ValueError(f"tau must be in [0, 1], got {tau}")
+        if max_grad_norm is not None and max_grad_norm <= 0:
+            raise ValueError(f"max_grad_norm must be positive or None, got {max_grad_norm}")
+        if mu_penalty_coef < 0:
+            raise ValueError(f"mu_penalty_coef must be >= 0, got {mu_penalty_coef}")
 
     @staticmethod
     def _check_action_space(action_space: spaces.Space) -> None:
