@@ -80,6 +80,43 @@ def reacher_oracle() -> Any:
     return ReacherOracle()
 
 
+def make_learned_model(name: str, args: argparse.Namespace) -> Any:
+    """The ``--model`` / ``--switch-to`` model: the ensemble (with the run's reward and prediction flags) or the oracle."""
+    import gymnasium as gym
+
+    from sb3_naf.dynamics import EnsembleModel
+
+    if name == "oracle":
+        if args.env != "Reacher-v5":
+            raise ValueError("the oracle exists for Reacher-v5 only")
+        return reacher_oracle()
+    return EnsembleModel.from_env(
+        gym.make(args.env), reward_fn="known" if args.known_reward else None, deterministic=args.mean_prediction
+    )
+
+
+def switch_model(imagination: Any, args: argparse.Namespace, at: int) -> Any:
+    """
+    A callback that replaces the imagination callback's model by ``--switch-to``'s at ``at`` real steps (fitted on the
+    real buffer at once, seeded from the run's seed), before the imagination callback's step: which half of a run the
+    model's errors cost. The imagined rows written before the switch stay in the store.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class SwitchModel(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == at:
+                dynamics = make_learned_model(args.switch_to, args)
+                dynamics.seed(args.seed + 1)
+                dynamics.prepare_imagination()
+                imagination.dynamics = dynamics
+                imagination.fit_dynamics()
+                print(f"switched the model to {args.switch_to} at {at} real steps", flush=True)
+            return True
+
+    return SwitchModel()
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """One diagnosed run. :return: the diagnostics, the evaluations and the run's settings"""
     import gymnasium as gym
@@ -117,6 +154,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         target_freq=args.target_freq,
         **kwargs,
     )
+    if args.switch_at is not None:
+        callbacks.append(switch_model(imagination, args, args.switch_at))
     callbacks.append(imagination)
     eval_env = make_eval_env(experiment, args.seed + 20_000)
     evaluations: list[dict[str, float]] = []
@@ -238,6 +277,8 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=1000)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--phases", type=int, default=5)
+    parser.add_argument("--switch-at", type=int, default=None, help="replace the model by --switch-to at this step")
+    parser.add_argument("--switch-to", choices=("ensemble", "oracle"), default="oracle")
     parser.add_argument("--tag", default=None)
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--render", default=None, help="only rewrite the .md and .png of this earlier result JSON")
