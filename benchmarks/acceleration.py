@@ -41,7 +41,7 @@ import csv
 import os
 import sys
 
-# One BLAS thread per run (before numpy loads OpenBLAS): two runs share the 2 cores, and threaded BLAS made the TVLG
+# One BLAS thread per run (before numpy loads OpenBLAS): two runs share the 2 cores, and threaded BLAS makes the TVLG
 # fits' small matrix products about 13x slower on a busy machine.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import time
@@ -78,7 +78,7 @@ VARIANTS = (
     "naf_imr_tvlg_tau",
     "naf_imr_tvlg_ilqg0.5_tau",
     "naf_imr_ensemble_tau",
-    # shorter imagination rollouts from the TVLG model (learned_models.md: its l = 10 row recovered too little)
+    # shorter imagination rollouts from the TVLG model (benchmarks/results/learned_models.md: l = 10 recovers too little)
     "naf_imr_tvlg_tau_l1",
     "naf_imr_tvlg_tau_l3",
     # TVLG imagination switched off after 30 real episodes (the paper's practice on its gripper task)

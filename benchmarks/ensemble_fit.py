@@ -5,8 +5,9 @@ transitions, its prediction error on held-out transitions against the size of th
 "no change"), for the elites' mean and for a random elite's sample (what imagination draws by default), on
 random-action steps and on slow ones (actions scaled by 0.2, as a policy near its target moves).
 
-``--constant-outputs-in-loss`` fits as the package did before outputs that never change in the data (Reacher-v5's
-target position) were left out of the loss: the comparison that found that bug.
+``--constant-outputs-in-loss`` fits with every output in the loss, the ones that never change in the data (Reacher-v5's
+target position) included, for comparison with the package's fit, which leaves those out
+(``benchmarks/results/ensemble_constant_outputs.md``).
 
 Writes ``results/<tag>.{md,json}``.
 
@@ -54,7 +55,7 @@ def fit_and_measure(args: argparse.Namespace, constant_in_loss: bool) -> dict[st
 
     th.set_num_threads(1)
     original = ensemble_module.gaussian_nll
-    if constant_in_loss:  # the fit as before: every output in the loss, the constant ones included
+    if constant_in_loss:  # every output in the loss, the constant ones included
         ensemble_module.gaussian_nll = lambda mean, logvar, target, learned=None: original(mean, logvar, target)
     try:
         train = collect(args.env, args.samples, 1.0, args.seed)

@@ -81,8 +81,7 @@ def build_experiment(algo: str, env_id: str, seed: int, **overrides: Any) -> Any
 def make_eval_env(experiment: Any, seed: int) -> Any:
     """
     The experiment's evaluation env (rl-zoo3's: the training env's wrappers, frozen normalisation), reset once with
-    ``seed``; the episodes :func:`evaluate` then runs follow that reset, as after ``Monitor(gym.make(env_id)).reset(seed)``
-    (the form earlier result files were made with: the same episodes).
+    ``seed``; the episodes :func:`evaluate` then runs follow that reset, as after ``Monitor(gym.make(env_id)).reset(seed)``.
     """
     env = experiment.make_eval_env(seed)
     env.reset()

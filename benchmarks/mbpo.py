@@ -4,7 +4,7 @@ side by side, every real step counted: the public anchor of model-based accelera
 
 Both runs start learning after the same ``--learning-starts`` random steps (MBPO's code: 5000 initial exploration
 steps; less here to fit the machine, the same for both), with the same ``--net-arch`` (default 64 x 64 against SB3's
-and MBPO's 256 x 256: MBPO's 20 updates per step on 256 x 256 took about 1 s per real step on this 2-core machine).
+and MBPO's 256 x 256: MBPO's 20 updates per step on 256 x 256 take about 1 s per real step on a 2-core machine).
 SAC: SB3's defaults otherwise (one update per env step). MBPO: the
 recipe's defaults (ensemble 7/5 of 4 x 200, refit every 250 steps, 400 rollouts per env step, ``real_ratio`` 0.05,
 20 updates per env step), rollout length ``--rollout-length`` (MBPO's InvertedPendulum: 1; Hopper: its schedule).

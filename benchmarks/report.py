@@ -17,7 +17,7 @@ inputs give the same bytes. Missing or unreadable files are listed, never fatal.
 
 # The page is built by the package ``benchmarks/reporting/`` (one module per job: reading the result files,
 # statistics, formatting, one module per section, the page); this script is its command line. Every name the page
-# uses is importable from here as before (``report.DIFFERENCES``, ``report.iqm_interval``, ...); they live in the
+# uses is importable from here too (``report.DIFFERENCES``, ``report.iqm_interval``, ...); they live in the
 # package's modules, so patch them there (``reporting.differences.DIFFERENCES``) for the page to see a change.
 
 import argparse

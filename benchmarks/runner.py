@@ -78,7 +78,7 @@ def _compute(task: RunTask, benchmarks_dir: str) -> bytes:
     Run ``task`` in a fresh temporary folder and return its result file's bytes.
 
     The run functions skip a run whose file exists; a fresh folder makes sure the worker computes what it was given
-    instead of serving a file left on its machine (Ray's cached ``working_dir`` copy kept the results of earlier runs).
+    instead of serving a file left on its machine (Ray's cached ``working_dir`` copy keeps the results of earlier runs).
 
     :param task: the run
     :param benchmarks_dir: the folder the benchmark scripts are imported from (the worker's copy on Ray)

@@ -5,11 +5,11 @@ import os
 # Headless rendering: EGL works on CPU machines, osmesa does not, and MuJoCo's default (GLFW) aborts the process
 # without a display instead of raising. Set before anything imports mujoco's renderer.
 os.environ.setdefault("MUJOCO_GL", "egl")
-# One BLAS thread, set before numpy loads OpenBLAS: on a busy 2-core machine threaded BLAS made the TVLG fits' small
+# One BLAS thread, set before numpy loads OpenBLAS: on a busy 2-core machine threaded BLAS makes the TVLG fits' small
 # matrix products about 13x slower (oversubscription).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # One OpenMP (torch intra-op) thread, inherited by the tests' subprocesses (python -m sb3_naf.train): two such workers
-# with torch's default threads on 2 cores ran 6x slower here (35 s against 6 s) and past a 300 s timeout on CI.
+# with torch's default threads on 2 cores run about 6x slower (35 s against 6 s).
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym

@@ -80,8 +80,8 @@ def test_reacher_one_step_error_beats_no_change(reacher_data, reacher_model) -> 
     assert reward_mse < 0.1 * np.var(test["rewards"])
     assert np.all(np.diff(stats["train_nll_history"][:5]) < 0)  # the NLL falls in the first epochs
     # per dimension, against the change itself: the joint angles' cos (dims 0-1) are predicted to 0.11 and 0.07 of
-    # their change; with the constant target position (dims 4-5) in the loss they were 0.23 and 0.34 (and 0.96-0.99
-    # with MBPO's 4 x 200 ensemble), as its NLL pulled the shared layers to those outputs
+    # their change; with the constant target position (dims 4-5) in the loss they would be 0.23 and 0.34, as its NLL
+    # pulls the shared layers to those outputs (MBPO's 4 x 200 ensemble: benchmarks/results/ensemble_constant_outputs.md)
     change = test["next_obs"] - test["obs"]
     relative = np.sqrt(np.mean((predicted - test["next_obs"]) ** 2, axis=0) / np.mean(change**2, axis=0).clip(1e-24))
     assert np.all(relative[:2] < 0.17), relative

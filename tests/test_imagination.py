@@ -278,8 +278,8 @@ def test_switched_off_imagination_is_no_longer_trained_on(tau: float | None) -> 
     # a new, active imagination callback on that model would write rows nobody samples: refused
     with pytest.raises(ValueError, match="switched off"):
         model.learn(10, callback=ImaginationRolloutCallback(rollout_length=3, n_rollouts=4, rollout_freq=5))
-    # save_replay_buffer / load_replay_buffer keep the switch-off; a buffer pickled before the schedule object existed
-    # becomes one
+    # save_replay_buffer / load_replay_buffer keep the switch-off; a buffer pickled with the schedule's fields on itself
+    # (no schedule object) gets one
     import pickle
 
     assert pickle.loads(pickle.dumps(buffer)).schedule.switched_off

@@ -76,8 +76,8 @@ def test_ilqg_episodes_are_stored_as_sb3_stores_its_own_and_counted(algo) -> Non
 def test_kl_ilqg_on_tvlg_models_learned_from_data_converges_to_lqr() -> None:
     """
     Repeated refit + KL-iLQG steps on a noisy linear system (from the env's nearly fixed start) reach the
-    finite-horizon LQR gains within 5%. (With an absolute 1e-6 ridge in the fit this failed: the converged
-    controller's states vary by 0.003-0.03, and the ridge biased the fitted A by 0.03-0.15.)
+    finite-horizon LQR gains within 5%. (The fit's ridge must be relative: the converged controller's states vary by
+    0.003-0.03, and an absolute 1e-6 ridge would bias the fitted A by 0.03-0.15.)
     """
     env = LinearQuadraticEnv(**gym.spec(LINEAR_QUADRATIC_ID).kwargs)
     a, b, q, r = env.a, env.b, env.q, env.r
@@ -257,9 +257,9 @@ def test_same_seed_same_replay_buffer_with_ilqg_episodes() -> None:
 def test_a_failed_kl_step_leaves_epsilon_unchanged_at_the_next_refit(failure: str) -> None:
     """
     A failed KL step returns the previous controller, so the next refit has no step to judge: the epsilon adjustment
-    is skipped (and counted). Before, a step on non-finite dynamics returned NaN expected rewards and the next refit
-    raised in adjust_epsilon; a finite failure (no negative-definite Q_uu up to eta_max) predicted no improvement
-    and shrank epsilon tenfold, although the controller never changed.
+    is skipped (and counted): after a step on non-finite dynamics (NaN expected rewards) the next refit does not raise in
+    adjust_epsilon, and after a finite failure (no negative-definite Q_uu up to eta_max, no predicted improvement)
+    epsilon does not shrink tenfold, since the controller never changed.
     """
     model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
     callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2)
@@ -300,7 +300,7 @@ def test_epsilon_adapts_on_the_predicted_gain_since_the_last_measured_controller
     """
     With few iLQG episodes (x = 0.2) refits come faster than the controllers run: the adjustment compares the current
     controller's returns with the last measured one's and the model's predicted gains summed over the KL steps between
-    them (before, it took the last step's prediction alone against returns several steps apart).
+    them (not the last step's prediction alone against returns several steps apart).
     """
     model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
     callback = LearnedILQGCallback(ilqg_fraction=0.2, refit_every=2)

@@ -9,8 +9,8 @@ units, must approach -K x.
 Task: 1-D, A = B = Q = R = 1, gamma = 0.9 (K = 0.588), initial states uniform in [-1.5, 1.5], 20-step episodes
 ended by truncation (bootstrapped), actions in [-2, 2] (|u*| <= 0.9 for |x| <= 1.5, inside the bounds).
 Tolerance: mean |mu(x) - u*(x)| over a grid of x in [-1, 1] below 15% of the range of u* over that grid
-(0.177); an untrained mu (= 0) is at 0.29. Measured on this project's 2-core machine after 3000 steps, seeds
-0..9: 0.014 .. 0.104 (seeds 0, 1, 2: 0.014, 0.038, 0.050); the least-squares slope was within 12% of K.
+(0.177); an untrained mu (= 0) is at 0.29. After 3000 steps seeds 0..9 give 0.014 .. 0.104 (seeds 0, 1, 2: 0.014,
+0.038, 0.050), and the least-squares slope is within 12% of K.
 The error fluctuates by a few hundredths from one thousand steps to the next (constant learning rate).
 """
 

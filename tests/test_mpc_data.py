@@ -1,7 +1,7 @@
 """
 The data MPC episodes write is the data the user's env produces: wrappers re-applied, actions stored in the units
 they were taken in, n-step returns that stay inside their episode, and one seed for every random stream.
-Each test here failed before the fix it guards (issue 10: silent corruption without an error).
+Each test guards against a corruption that is silent: nothing downstream raises an error (issue 10).
 """
 
 from typing import Any

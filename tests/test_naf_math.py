@@ -106,7 +106,7 @@ def test_precision_positive_definite_matrix_product(n):
     expected = np.einsum("bik,bjk->bij", chol.numpy(), chol.numpy())
     np.testing.assert_allclose(precision.numpy(), expected, rtol=1e-10, atol=1e-12)
     if n > 1:
-        # ... which is not the element-wise product of earlier NAF code
+        # ... which is not the element-wise product of other NAF implementations
         assert not th.allclose(precision, chol * chol.transpose(-1, -2))
 
 

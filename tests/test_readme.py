@@ -159,13 +159,12 @@ def test_docs_state_the_mu_penalty_formula(path, formula):
     text = " ".join((ROOT / path).read_text(encoding="utf-8").split())  # docstring lines joined
     text = text.replace(' """ ', " ").replace(" # ", " ").replace("\\|", "|")  # (a Markdown table escapes |)
     assert formula in text
-    # The old wording said "mean" for what is a sum over the action dimensions
+    # No doc says "mean" for what is a sum over the action dimensions
     assert "mean(relu(" not in text
 
 
 # --- no advertised parts that do not exist -------------------------------------------------------------------------
-# (Every part the earlier releases listed as missing, TVLG models and the rl-zoo3 entry points included, has landed;
-# what the docs name must exist.)
+# (what the docs name must exist: benchmark scripts and ``python -m`` entry points)
 
 #: ``benchmarks/<name>.py`` and ``python -m sb3_naf.<module>`` / ``sb3_naf.<module>`` as the docs write them
 DOC_REFERENCES = re.compile(r"benchmarks/([a-z_]+)\.py|python -m (sb3_naf(?:\.[a-z_]+)+)")

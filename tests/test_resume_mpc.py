@@ -209,7 +209,7 @@ def test_learned_ilqg_callback_resume_is_go_on(tmp_path: Path) -> None:
 
 def test_callback_files_are_checked_on_load(tmp_path: Path) -> None:
     """A file loads into the kind of callback that saved it, with its kind of fraction; a file of the first format
-    (LearnedILQGCallback's, before the counters of MPCEpisodeCallback were saved) loads with a warning."""
+    (LearnedILQGCallback's, without MPCEpisodeCallback's counters) loads with a warning."""
     saved = MPCEpisodeCallback(0.5)
     saved.n_agent_episodes, saved._n_runs, saved._gradient_step_debt = 3, 2, 0.25
     saved.mpc_returns.extend([-1.0, -2.0])

@@ -102,7 +102,7 @@ class FakeRef:
             return
         self.finished = True
         task = self.args[0]
-        self.fake.recorder.started(tuple(task.args) if hasattr(task, "args") else self.args[2])  # (the old signature)
+        self.fake.recorder.started(tuple(task.args) if hasattr(task, "args") else self.args[2])  # (or the job as 3rd argument)
         try:
             with current_folder(self.fake.worker):
                 self.value = self.function(*self.args)
@@ -246,8 +246,8 @@ def test_ray_writes_the_same_files_as_local_processes(tmp_path: Path) -> None:
         assert not ray.is_initialized()
         for a, b in zip(local, on_ray, strict=True):
             assert Path(a).read_bytes() == Path(b).read_bytes()
-        # One Ray job, so one working_dir copy for its tasks: a stale result file in that copy (where the old runner
-        # kept its workers' results), a result deleted on the driver and a failing run next to it.
+        # One Ray job, so one working_dir copy for its tasks: a stale result file in that copy (where a worker that
+        # served its own files would find it), a result deleted on the driver and a failing run next to it.
         ray.init(address="local", runtime_env=runner.ray_runtime_env())
         relative = os.path.relpath(on_ray[1], ROOT)
 

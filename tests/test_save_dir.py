@@ -2,7 +2,7 @@
 ``NAF.save`` on paths SB3 itself corrects (``save_util.open_path``): a folder in the way of the archive is kept, and
 the archive goes to ``<path>_2`` (``_2_2`` if that is a folder too) with SB3's warning; a missing parent folder is
 created, with SB3's warning. NAF writes atomically, SB3 does not: the paths and warnings must be the same anyway.
-Earlier, ``os.replace`` onto the folder raised ``IsADirectoryError``.
+Saving where a folder has the archive's name does not raise ``IsADirectoryError`` (as ``os.replace`` onto it would).
 """
 
 import pathlib

@@ -1,8 +1,8 @@
 """
 Box action spaces of any shape: NAF works on the flattened action (``n`` = the number of entries, SB3's
 ``get_action_dim``), its replay buffer stores flat scaled actions (as SB3's does), and everything facing the env
-(``predict``, the exploratory action) has the env's shape. Earlier, ``n`` was ``action_space.shape[0]``: a (2, 2)
-space got a 2-dim mu and ``learn`` failed on the first policy action.
+(``predict``, the exploratory action) has the env's shape. A (2, 2) space gets a 4-dim mu (not
+``action_space.shape[0]`` = 2), and ``learn`` runs past the first policy action.
 """
 
 from typing import Any

@@ -260,8 +260,8 @@ def test_fit_validates_shapes_and_needs_a_fit() -> None:
 def test_prior_none_warns_about_time_steps_with_too_few_episodes() -> None:
     """
     prior=None on N_t <= dx + du + 1 episodes: F_t is not determined by the data (N_t <= dx + du), or the fit is exact
-    and Sigma_t is only the floor (N_t = dx + du + 1). That was silent (dx 6, du 2, N 2: F errors of 5-90, by A);
-    it warns, naming the time steps and their episode counts.
+    and Sigma_t is only the floor (N_t = dx + du + 1). Such a fit looks like any other (dx 6, du 2, N 2: F errors of
+    5-90, by A), so it warns, naming the time steps and their episode counts.
     """
     rng = np.random.default_rng(20)
     dx, du, horizon = 6, 2, 10
@@ -300,7 +300,7 @@ def test_prior_none_warns_about_time_steps_with_too_few_episodes() -> None:
 
 def test_make_positive_definite_floor_is_relative_to_the_matrix_scale() -> None:
     """The eigenvalue floor is floor x the largest |eigenvalue|: scaling the matrix scales the result (an absolute
-    floor of 1e-6 swamped a matrix of scale 1e-8 and left one of scale 1e8 with a condition number of 1e14)."""
+    floor of 1e-6 would swamp a matrix of scale 1e-8 and leave one of scale 1e8 with a condition number of 1e14)."""
     rng = np.random.default_rng(21)
     Q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
     eig = np.array([-1e-3, 1e-9, 0.5, 2.0])  # one negative and one tiny eigenvalue: the floor is active

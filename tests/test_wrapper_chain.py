@@ -58,7 +58,7 @@ def rescaled_chain() -> gym.Env:
 
 
 def affine_reference(env: gym.Env, action: np.ndarray) -> np.ndarray:
-    """ActionUnits' map as it was written: each RescaleAction inverted in float64, innermost first, then float32."""
+    """The reference map of actions: each RescaleAction inverted in float64, innermost first, then float32."""
     out = np.asarray(action, dtype=np.float64)
     maps = []
     inner = env
@@ -85,14 +85,14 @@ def test_rescale_chain_round_trips_and_maps_as_the_env_does() -> None:
     wrapped = chain.action_from_simulator(simulator)
     assert wrapped.dtype == np.float32 and wrapped.shape == (20, 2)
     assert np.all(wrapped >= -1e-6) and np.all(wrapped <= 1.0 + 1e-6)  # the outer RescaleAction's [0, 1]
-    np.testing.assert_array_equal(wrapped, affine_reference(env, simulator))  # bit for bit as before
+    np.testing.assert_array_equal(wrapped, affine_reference(env, simulator))  # bit for bit as the reference
     back = np.stack([chain.action_to_simulator(a) for a in wrapped])
     np.testing.assert_allclose(back, simulator, rtol=1e-5, atol=1e-5)  # simulator -> wrapped -> simulator
     env.reset(seed=0)
     for a in wrapped[:3]:  # and what the env itself gives the simulator
         env.step(a)
         np.testing.assert_array_equal(env.unwrapped.last_action, chain.action_to_simulator(a))
-    np.testing.assert_array_equal(ActionUnits(env, "test")(simulator), wrapped)  # the kept name, the same map
+    np.testing.assert_array_equal(ActionUnits(env, "test")(simulator), wrapped)  # ActionUnits: the same map
 
 
 def test_a_non_invertible_action_wrapper_is_refused_only_where_inversion_is_needed() -> None:
@@ -152,7 +152,7 @@ def test_action_transforms_apply_outermost_first() -> None:
 
 def test_stateful_wrappers_are_refused_only_for_what_they_change() -> None:
     time_aware = TimeAwareObservation(TimeLimit(RescaleAction(Simulator(), np.float32(-2.0), np.float32(2.0)), 10))
-    WrapperChain(time_aware, "MPCController", needs=MPC_DIRECTIONS)  # MPC accepts it, as before
+    WrapperChain(time_aware, "MPCController", needs=MPC_DIRECTIONS)  # MPC accepts it (it changes no action)
     chain = WrapperChain(time_aware, "user", needs=("action_to_simulator", "reward_from_simulator"))
     with pytest.raises(ValueError, match=r"user reproduces .*cannot reproduce the wrapper TimeAwareObservation"):
         chain.observation_from_simulator(np.zeros(2))

@@ -233,7 +233,7 @@ def table2_section(sets: list[ResultSet], results_dir: str) -> str:
     summaries = [entry for entry in sets if entry.tag.startswith("learned_models") and (entry.data or {}).get("speed_up")]
     for summary in summaries:
         assert summary.data is not None
-        # the header learned_models.py wrote (older files: its five columns then)
+        # the header the JSON names (a JSON without one: learned_models.py's five-column header)
         old_header = ["env", "NAF: median episodes", "ImR (true)", "ImR (TVLG)", "recovered"]
         header = summary.data.get("speed_up_header") or old_header
         samples = summary.data.get("settings", {}).get("samples", "?")

@@ -585,7 +585,7 @@ class ImaginationRolloutCallback(BaseCallback):
         with open(path + ".pkl", "rb") as file:
             state = pickle.load(file)
         for key in self._STATE:
-            setattr(self, key, state.get(key, getattr(self, key)))  # files from before a counter existed: its default
+            setattr(self, key, state.get(key, getattr(self, key)))  # a counter the file lacks keeps its default
         self.rng = np.random.default_rng()
         self.rng.bit_generator.state = state["rng"]
         self._diagnostics_rng = np.random.default_rng()

@@ -103,15 +103,13 @@ class LearnedILQGCallback(MPCEpisodeCallback):
       against those of the last measured one, and the model's predicted improvement summed over the successful steps
       between them (one step when, as usual, every controller runs before the next refit). A failed step leaves the
       controller as it was and adds nothing; when no step since the last measurement succeeded, the controller did not
-      change and the adjustment is skipped (adjusting shrank epsilon tenfold after a finite failure and raised on a
-      non-finite one), counted in ``ilqg/adjust_skipped`` with the reason in :attr:`adjust_skipped_reason`.
+      change and the adjustment is skipped, counted in ``ilqg/adjust_skipped`` with the reason in
+      :attr:`adjust_skipped_reason`.
       :attr:`epsilon_history` holds the bound each KL step used.
     - Local models need episodes that look alike: the paper used them on tasks with a fixed or low-variance initial
       state. A ``UserWarning`` is raised once when the initial observations vary widely: some observation dimension
       varies about as much between episode starts as over whole episodes (max over dimensions of std(x_0) / std(x)
-      above ``start_spread_warning``). With random actions (scale 0.3, 10 episodes) that ratio is 0.14 on
-      sb3_naf/Reacher3FixedTarget-v0, 0.23 on Peg-v0 and 0.57 on CartpoleSwingup-v0, but 1.0 on Reacher-v5 (its
-      random target), 1.05 on Pendulum-v1 and 1.33 on Canada2d-v0.
+      above ``start_spread_warning``).
     - ``ilqg_fraction=0``: no iLQG episodes, only the refits (for imagination from the TVLG model). MPC-1's form
       (x = 1) is refused: the models are fitted from the algorithm's own episodes first.
     - Needs a time limit (``max_episode_steps``: the TVLG horizon T), ``n_envs=1``, Box spaces. Episodes that end
@@ -139,7 +137,10 @@ class LearnedILQGCallback(MPCEpisodeCallback):
     :param seed: the callback's seed (private env, controller noise), default the algorithm's
     :param train_on_mpc_steps: gradient steps for the iLQG episodes' steps, as for the algorithm's own
     :param env_factory: see :class:`MPCEpisodeCallback`
-    :param start_spread_warning: threshold of the widely-varying-starts warning (None: never warn)
+    :param start_spread_warning: threshold of the widely-varying-starts warning (None: never warn) [sb3_naf: 0.8,
+        between the ratios of fixed-start tasks and of random-start ones under random actions (scale 0.3, 10
+        episodes): 0.14 to 0.57 on Reacher3FixedTarget-v0, Peg-v0 and CartpoleSwingup-v0; 1.0 to 1.33 on Reacher-v5
+        (its random target), Pendulum-v1 and Canada2d-v0]
     :param verbose: 1 prints one line per iLQG episode and per update
     """
 
@@ -464,7 +465,7 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         self._current_returns = [float(x) for x in data["current_returns"]]
         previous = float(data["previous_actual"])
         self._previous_actual = None if np.isnan(previous) else previous
-        # a file of the first format lacks the prediction: the next adjustment is then skipped (as it was)
+        # a file of the first format has no prediction: the next adjustment is then skipped
         gain = float(data.get("predicted_gain", np.nan))
         self._predicted_gain = None if np.isnan(gain) else gain
         self._warned = bool(data.get("warned", False))

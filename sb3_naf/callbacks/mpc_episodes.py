@@ -28,7 +28,7 @@ ControllerFactory = Callable[[gym.Env], Any]
 _SEED_PRIVATE_ENV, _SEED_CONTROLLER_NOISE = 1, 2
 
 #: Version of the file written by :meth:`MPCEpisodeCallback.save` (files without one: LearnedILQGCallback's first
-#: format, which kept only its store, controller, KL bound and counters).
+#: format, which holds only its store, controller, KL bound and counters).
 CALLBACK_SAVE_FORMAT = 1
 
 
@@ -320,7 +320,7 @@ class MPCEpisodeCallback(BaseCallback):
         # on_step runs after env.step, before SB3 stores the transition. An episode that ended at the previous step
         # has its terminal transition stored by now, and this step (the first of the next episode) is not stored
         # yet: this is the boundary. (Written at the end of the rollout instead, with train_freq > 1, the n-step
-        # return of the next episode's first rows ran on into the MPC episode.)
+        # return of the next episode's first rows would run on into the MPC episode.)
         if self._boundary_pending:
             self._write_mpc_episodes()
         if np.any(self.locals["dones"]):
@@ -516,7 +516,7 @@ class MPCEpisodeCallback(BaseCallback):
                 f"{data.path} has format {saved_format}, newer than this sb3_naf reads ({CALLBACK_SAVE_FORMAT}): "
                 "update sb3_naf"
             )
-        saved_class = str(data.get("callback", "LearnedILQGCallback"))  # format 0: only LearnedILQGCallback saved
+        saved_class = str(data.get("callback", "LearnedILQGCallback"))  # format 0: written by LearnedILQGCallback only
         if saved_class != type(self).__name__:
             raise ValueError(
                 f"{data.path} was saved by {saved_class}, not {type(self).__name__}: load it into a {saved_class}"

@@ -240,9 +240,9 @@ class ImaginationReplayBuffer(ReplayBuffer):
         return ReplayBufferSamples(*(th.cat([a, b.to(a.dtype)]) for a, b in zip(real[:5], imagined[:5], strict=True)))
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        if "schedule" not in state:  # pickled before the schedule object: its fields become one
+        if "schedule" not in state:  # the schedule's fields on the buffer itself (no schedule object): they become one
             ratio, per_real = state.pop("real_ratio", None), state.pop("imagined_per_real", 0)
-            state.pop("tau_without_imagination", None)  # such a model saved tau / (1 + l) itself
+            state.pop("tau_without_imagination", None)  # dropped: such a model's saved tau is already tau / (1 + l)
             schedule = ImaginationSchedule(per_real if ratio is None else 0, ratio)
             schedule.switched_off = not state.pop("sample_imagined", True)
             schedule.n_real_sampled = state.pop("n_real_sampled", 0)

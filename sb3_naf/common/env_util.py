@@ -204,8 +204,8 @@ class WrapperChain:
 
 class ActionUnits(WrapperChain):
     """
-    :meth:`WrapperChain.action_from_simulator` as a function (kept for existing callers): simulator action units to
-    the wrapped env's, refusing at construction an action wrapper that cannot be inverted (ValueError).
+    :meth:`WrapperChain.action_from_simulator` as a function: simulator action units to the wrapped env's, refusing
+    at construction an action wrapper that cannot be inverted (ValueError).
 
     :param env: the (possibly wrapped) env
     :param user: who needs the map, for the error message
@@ -220,8 +220,8 @@ class ActionUnits(WrapperChain):
 
 class WrapperTransforms(WrapperChain):
     """
-    A :class:`WrapperChain` checked for :data:`STEP_DIRECTIONS` (kept for existing callers): a wrapper the model step
-    cannot reproduce is refused at construction (ValueError).
+    A :class:`WrapperChain` checked for :data:`STEP_DIRECTIONS`: a wrapper the model step cannot reproduce is refused
+    at construction (ValueError).
 
     :param env: the (possibly wrapped) env
     :param user: who needs the transforms, for the error message

@@ -23,8 +23,8 @@ def unique_rows(qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class Kinematics:
     """
     ``mj_kinematics`` on a private ``MjData``, once per distinct configuration of a batch. (Skipping a repeat of the
-    configuration it already holds was measured slower on these small models: the comparison costs more than
-    the kinematics.)
+    configuration it already holds is slower on these small models: the comparison costs more than the
+    kinematics.)
 
     :param model: the MuJoCo model
     """

@@ -37,7 +37,7 @@ def build_cholesky(
     Assemble the lower-triangular factor ``L`` of the precision from the network's ``n (n + 1) / 2`` outputs.
 
     The diagonal is ``exp(clamp(log_diag))``: strictly positive, so ``P = L L^T`` is positive definite, and
-    clamped before the exponential because an unbounded ``exp`` is how earlier NAF code produced NaN
+    clamped before the exponential because an unbounded ``exp`` is how other NAF implementations produced NaN
     (keras-rl #28, coach #357).
 
     :param log_diag: unconstrained diagonal outputs, shape ``B x n``
@@ -58,7 +58,7 @@ def build_cholesky(
 
 def precision_from_cholesky(chol: th.Tensor) -> th.Tensor:
     """
-    ``P = L L^T`` as a batched matrix product (never the element-wise ``L * L^T`` of earlier code).
+    ``P = L L^T`` as a batched matrix product (never the element-wise ``L * L^T`` of other NAF implementations).
 
     :param chol: ``L``, shape ``B x n x n``
     :return: ``P``, shape ``B x n x n``, symmetric positive definite
@@ -87,8 +87,9 @@ def td_target(rewards: th.Tensor, dones: th.Tensor, discounts: th.Tensor | float
     Algorithm 1's target ``y = r + gamma_eff (1 - done) V'(x')``.
 
     ``dones`` must already exclude time-limit truncations (SB3's buffers return ``done * (1 - timeout)``):
-    a truncated transition bootstraps from ``V'(x')``, a terminal one does not. Earlier code used
-    ``r + gamma * mask + V'`` or no mask at all. ``discounts`` is ``gamma ** k`` from SB3's n-step buffer.
+    a truncated transition bootstraps from ``V'(x')``, a terminal one does not. Other NAF implementations used
+    ``r + gamma * mask + V'`` (ikostrikov) or no mask at all (carpedm20). ``discounts`` is ``gamma ** k`` from SB3's
+    n-step buffer.
 
     :param rewards: shape ``B x 1``
     :param dones: 1.0 for true terminations, shape ``B x 1``

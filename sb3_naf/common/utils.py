@@ -43,8 +43,8 @@ def polyak_update_(params: Sequence[th.Tensor], target_params: Sequence[th.Tenso
     """
     In-place soft update ``target <- (1 - tau) target + tau param`` (SB3's ``polyak_update``, one fused call).
 
-    ``torch._foreach_lerp_`` updates all tensors in one call: 0.034 ms instead of 0.131 ms for SB3's
-    per-tensor loop on a 2x256 MLP (10 tensors), measured on this project's 2-core CPU machine.
+    ``torch._foreach_lerp_`` updates all tensors in one call: 0.034 ms against 0.122 ms for SB3's per-tensor loop on a
+    2x256 MLP (10 tensors), benchmarks/results/throughput_cpu.md.
 
     :param params: source tensors
     :param target_params: tensors updated in place (same shapes, same order)

@@ -35,7 +35,7 @@ from sb3_naf.control.linear_gaussian import LinearGaussianController
 from sb3_naf.dynamics.base import DynamicsModel
 
 # box_qp and LinearGaussianController live in sb3_naf.control.boxqp and sb3_naf.control.linear_gaussian; re-exported
-# here for their old import paths (and for pickles that name the controller's class)
+# here, so that they are importable from this module too (and for pickles that name the controller's class)
 __all__ = ["ILQG", "ILQGResult", "LinearGaussianController", "box_qp"]
 
 

@@ -47,8 +47,8 @@ from sb3_naf.control.linear_gaussian import (
 )
 from sb3_naf.dynamics.base import RewardExpansion
 
-# The closed-form linear-Gaussian functions live in sb3_naf.control.linear_gaussian; re-exported here for their old
-# import paths
+# The closed-form linear-Gaussian functions live in sb3_naf.control.linear_gaussian; re-exported here, so that they
+# are importable from this module too
 __all__ = [
     "KLConstrainedILQG",
     "KLStepResult",

@@ -32,8 +32,8 @@ from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-# The names that lived in this module stay importable from it (pickled models name the network's classes here); the
-# imports marked noqa: F401 are only these re-exports.
+# The names of the ensemble's sibling modules are importable from this one too (pickled models name the network's
+# classes here); the imports marked noqa: F401 are only these re-exports.
 from sb3_naf.dynamics import ensemble_io
 from sb3_naf.dynamics.base import BufferFittedModel, RewardExpansion, StepResult, as_batch
 from sb3_naf.dynamics.ensemble_args import check_spaces_and_sizes, env_arguments, reward_rule, termination_rule

@@ -39,7 +39,7 @@ def reacher_planar_kinematics(model: mujoco.MjModel) -> Callable[[np.ndarray], n
     """
     Closed-form fingertip and target positions of Gymnasium's reacher.xml (a planar two-link arm on z hinges, the
     target on x / y slides), vectorised over states: the reward is evaluated on thousands of perturbed states per MPC
-    step, and MuJoCo's kinematics one state at a time took 4 of the 22 ms of a Reacher-v5 MPC step here. ``None`` when
+    step, and MuJoCo's kinematics one state at a time cost about 4 of the 22 ms of a Reacher-v5 MPC step. ``None`` when
     the model is not laid out that way (another XML): the caller then uses MuJoCo's kinematics.
 
     :return: states (B, state_dim) -> positions (B, 2, 3) of [fingertip, target]

@@ -89,7 +89,7 @@ class Reacher3Env(NAFMujocoEnv):
     def reset_model(self) -> np.ndarray:
         qpos = np.zeros(self.model.nq)
         qvel = np.zeros(self.model.nv)
-        # the draws of the random start in their original order (same seed, same episodes as before the variants)
+        # the random start's draws in a fixed order (joints, then target), which the recorded Reacher3-v0 results rest on
         if self.start_noise is None:
             qpos[0] = self.np_random.uniform(-np.pi, np.pi)
             qpos[1:3] = self.np_random.uniform(-2.5, 2.5, size=2)

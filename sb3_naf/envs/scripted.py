@@ -1,6 +1,6 @@
 """
 Hand-written (privileged) controllers for the paper's domains: they read the env's MuJoCo data and show that each
-task is solvable, as a reference next to random actions (``benchmarks/domains.py``) until MPC exists.
+task is solvable, as a reference next to random actions (``benchmarks/domains.py``) and MPC (``benchmarks/mpc.py``).
 """
 
 from typing import Any

@@ -27,8 +27,8 @@ def default_optimizer_kwargs(optimizer_class: type[th.optim.Optimizer]) -> dict[
     """
     ``{"fused": True}`` for Adam/AdamW on torch >= 2.4 (which has fused CPU kernels), else ``{}``.
 
-    One fused Adam step on a 2x256 MLP takes 0.24 ms instead of 0.67 ms for the default per-tensor loop
-    (measured on this project's 2-core CPU machine); the update itself is the same Adam.
+    One fused Adam step on a 2x256 MLP takes 0.24 ms against 0.66 ms for the default per-tensor loop
+    (benchmarks/results/throughput_cpu.md); the update itself is the same Adam.
     """
     version = tuple(int(part) for part in th.__version__.split("+")[0].split(".")[:2])
     if optimizer_class in (th.optim.Adam, th.optim.AdamW) and version >= (2, 4):
@@ -114,7 +114,7 @@ class NAFNetwork(BaseModel):
             self.trunk, last = _mlp(features_dim, net_arch, activation_fn, batch_norm)
             # One output layer for [V | mu | L]: the same maths as three heads, in one GEMM forward and two
             # backward instead of three and six (forward + backward of a [256, 256] net at batch 256: 4.0 ms
-            # instead of 4.8 ms, measured on this project's 2-core CPU machine).
+            # against 4.8 ms on a 2-core CPU).
             self.head = nn.Linear(last, 1 + n + n_chol)
             small_rows = slice(1, None)
         else:
@@ -246,8 +246,8 @@ class NAFPolicy(BasePolicy):
         ``{"v": [...], "mu": [...], "l": [...]}`` for separate towers. Default: three towers of
         ``[200, 200]`` (the paper's "two layers of 200 rectified linear units" for each of V, mu and L; with
         ``CnnPolicy`` they follow the CNN features). The shared ``[200, 200]`` trunk is a third of the compute
-        but collapsed on Reacher-v5 in 1 of 3 seeds (evaluation return -5.8 at 28k steps, -53.6 at 30k;
-        ``benchmarks/learning.py --algos naf_shared``, results in ``benchmarks/results/learning.md``).
+        but less stable on Reacher-v5 (measured: ``benchmarks/learning.py --algos naf_shared``,
+        ``benchmarks/results/learning.md``).
     :param activation_fn: activation function (default ReLU, as in the paper)
     :param batch_norm: batch normalisation on the features and hidden layers; the running statistics are
         copied into the target network after each update
