@@ -49,6 +49,7 @@ docs: $(STAMP)
 
 benchmarks: $(STAMP)
 	$(PY) benchmarks/throughput.py
+	$(PY) benchmarks/threads.py --load
 	$(PY) benchmarks/learning.py
 	$(PY) benchmarks/exploration.py
 	$(PY) benchmarks/domains.py

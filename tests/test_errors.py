@@ -28,7 +28,11 @@ def test_non_box_action_space(action_space):
 
 @pytest.mark.parametrize(
     "low, high",
-    [(-np.inf, np.inf), (np.array([-1.0, -np.inf]), np.array([1.0, 1.0])), (np.array([-1.0, -1.0]), np.array([1.0, np.inf]))],
+    [
+        (-np.inf, np.inf),
+        (np.array([-1.0, -np.inf], np.float32), np.array([1.0, 1.0], np.float32)),
+        (np.array([-1.0, -1.0], np.float32), np.array([1.0, np.inf], np.float32)),
+    ],
 )
 def test_infinite_action_bounds(low, high):
     action_space = spaces.Box(low, high, (2,), np.float32)
