@@ -18,6 +18,8 @@ mean), :mod:`~sb3_naf.dynamics.ensemble_args` (the constructor's checks, termina
 :mod:`~sb3_naf.dynamics.ensemble_io` (the save file) and this module (:class:`EnsembleModel`).
 """
 
+# Over ~600 lines by a little: one class, whose methods are the DynamicsModel interface and the fit's outer loop.
+
 import time
 from collections.abc import Sequence
 from pathlib import Path
