@@ -18,7 +18,8 @@ Variants (``--variants``):
   one-step validation error exceeds ``VALIDATION_BOUND`` (``max_validation_error``), with the target rate spread
   over the 1 + l updates of a real step (``_tau``), with the elites' mean prediction instead of a random elite's
   sample (``_mean``: ``EnsembleModel(deterministic=True)``), with l = N (``_l<N>``), with imagination off after N real
-  episodes (``_stop<N>``), and with an imagined store that holds only the rows of one refit period (``_fresh``)
+  episodes (``_stop<N>``), with an imagined store that holds only the rows of one refit period (``_fresh``), and
+  with no imagination before N real steps (``_from<N>``)
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
 - ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
@@ -95,6 +96,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_mean_tau",
     "naf_imr_ensemble_known_mean_tau_l3_stop40",
     "naf_imr_ensemble_known_mean_tau_l3_fresh",
+    "naf_imr_ensemble_known_mean_tau_l3_from4000",
 )
 LABELS = {
     "naf": "NAF",
@@ -129,6 +131,8 @@ LABELS = {
     "target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3_fresh": "NAF + ImR (ensemble mean, known reward, l = 3, imagined store of one refit "
     "period), target rate per real step",
+    "naf_imr_ensemble_known_mean_tau_l3_from4000": "NAF + ImR (ensemble mean, known reward, l = 3, from 4000 real steps), "
+    "target rate per real step",
 }
 
 
@@ -212,11 +216,13 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
         model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(
             gym.make(env_id), reward_fn="known" if "known" in parts else None, deterministic="mean" in parts
         )
+        # _from<N>: no rollout before N real steps (the model is still refitted), then one batch every l steps
+        begin = _numbered_part(variant, "from") or 0
         imagination = ImaginationRolloutCallback(
             model_arg,
             rollout_length=length,
             n_rollouts=length,
-            rollout_freq=length,
+            rollout_freq=(lambda t: length if t >= begin else 10**9) if begin else length,
             stop_after_episodes=imagination_stop(variant),
             max_validation_error=VALIDATION_BOUND if "guard" in parts else None,
         )
