@@ -19,7 +19,8 @@ Variants (``--variants``):
   over the 1 + l updates of a real step (``_tau``), with the elites' mean prediction instead of a random elite's
   sample (``_mean``: ``EnsembleModel(deterministic=True)``), with l = N (``_l<N>``), with imagination off after N real
   episodes (``_stop<N>``), with an imagined store that holds only the rows of one refit period (``_fresh``), and
-  with no imagination before N real steps (``_from<N>``)
+  with no imagination before N real steps (``_from<N>``) or with each rollout cut before its first step where the
+  elites disagree by more than x (``_dis<x>``: ``max_disagreement``)
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
 - ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
@@ -97,6 +98,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_mean_tau_l3_stop40",
     "naf_imr_ensemble_known_mean_tau_l3_fresh",
     "naf_imr_ensemble_known_mean_tau_l3_from4000",
+    "naf_imr_ensemble_known_mean_tau_l3_dis0.05",
 )
 LABELS = {
     "naf": "NAF",
@@ -133,6 +135,8 @@ LABELS = {
     "period), target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3_from4000": "NAF + ImR (ensemble mean, known reward, l = 3, from 4000 real steps), "
     "target rate per real step",
+    "naf_imr_ensemble_known_mean_tau_l3_dis0.05": "NAF + ImR (ensemble mean, known reward, l = 3, rollouts cut where the "
+    "elites disagree by more than 0.05), target rate per real step",
 }
 
 
@@ -225,6 +229,8 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
             rollout_freq=(lambda t: length if t >= begin else 10**9) if begin else length,
             stop_after_episodes=imagination_stop(variant),
             max_validation_error=VALIDATION_BOUND if "guard" in parts else None,
+            # _dis<x>: each rollout ends before its first step where the elites disagree by more than x
+            max_disagreement=next((float(p[3:]) for p in parts if p.startswith("dis") and p[3:]), None),
         )
         callbacks.append(imagination)
     eval_env = make_eval_env(experiment, seed + 20_000)
