@@ -224,8 +224,8 @@ def differences_section() -> str:
         "",
         "Every difference between this implementation (and its benchmark settings) and the paper that the code and "
         "docs establish; 'the paper' is the appendix in `shared/paper/` and DESIGN.md's summary of the main text. "
-        "Maintained by hand in `benchmarks/reporting/differences.py` (`DIFFERENCES`); each reference is checked against the file when "
-        "the page is made.",
+        "Maintained by hand in `benchmarks/reporting/differences.py` (`DIFFERENCES`); each reference is checked against "
+        "the file when the page is made.",
         "",
     ]
     for number, (text, references) in enumerate(DIFFERENCES, start=1):
