@@ -76,6 +76,14 @@ def copy_results(app: object = None, config: object = None) -> None:
         _write_if_changed(path, data)
 
 
+def drop_self_annotation(app: object, obj: object, bound_method: bool) -> None:
+    """``self: SelfNAF`` (SB3's idiom for chained calls) would be listed as a parameter under "description" typehints."""
+    annotations = getattr(obj, "__annotations__", None)
+    if isinstance(annotations, dict) and "self" in annotations:
+        obj.__annotations__ = {key: value for key, value in annotations.items() if key != "self"}  # type: ignore[attr-defined]
+
+
 def setup(app: object) -> dict[str, bool]:
     app.connect("config-inited", copy_results)  # type: ignore[attr-defined]
+    app.connect("autodoc-before-process-signature", drop_self_annotation)  # type: ignore[attr-defined]
     return {"parallel_read_safe": True}
