@@ -1,5 +1,7 @@
 """WrapperChain: the maps between a simulator and the wrapped env around it, in both directions; unwrap_vec_env."""
 
+import subprocess
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -12,7 +14,6 @@ from gymnasium.wrappers import (
     RescaleAction,
     StickyAction,
     TimeAwareObservation,
-    TimeLimit,
     TransformAction,
     TransformObservation,
     TransformReward,
@@ -54,7 +55,9 @@ def rescaled_chain() -> gym.Env:
     """Two RescaleActions to [0, 1] in a ClipAction (whose space is unbounded: it can only be outermost), under a
     TimeLimit and a Monitor."""
     inner = RescaleAction(Simulator(), np.array([-2.0, -4.0], np.float32), np.array([2.0, 4.0], np.float32))
-    return Monitor(TimeLimit(ClipAction(RescaleAction(inner, np.float32(0.0), np.float32(1.0))), max_episode_steps=10))
+    return Monitor(
+        gym.wrappers.TimeLimit(ClipAction(RescaleAction(inner, np.float32(0.0), np.float32(1.0))), max_episode_steps=10)
+    )
 
 
 def affine_reference(env: gym.Env, action: np.ndarray) -> np.ndarray:
@@ -151,7 +154,9 @@ def test_action_transforms_apply_outermost_first() -> None:
 
 
 def test_stateful_wrappers_are_refused_only_for_what_they_change() -> None:
-    time_aware = TimeAwareObservation(TimeLimit(RescaleAction(Simulator(), np.float32(-2.0), np.float32(2.0)), 10))
+    time_aware = TimeAwareObservation(
+        gym.wrappers.TimeLimit(RescaleAction(Simulator(), np.float32(-2.0), np.float32(2.0)), 10)
+    )
     WrapperChain(time_aware, "MPCController", needs=MPC_DIRECTIONS)  # MPC accepts it (it changes no action)
     chain = WrapperChain(time_aware, "user", needs=("action_to_simulator", "reward_from_simulator"))
     with pytest.raises(ValueError, match=r"user reproduces .*cannot reproduce the wrapper TimeAwareObservation"):
@@ -167,7 +172,7 @@ def test_stateful_wrappers_are_refused_only_for_what_they_change() -> None:
 
 
 def test_the_outermost_offending_wrapper_is_named_and_unknown_directions_are_refused() -> None:
-    env = TimeAwareObservation(TimeLimit(NormalizeReward(Simulator()), 10))
+    env = TimeAwareObservation(gym.wrappers.TimeLimit(NormalizeReward(Simulator()), 10))
     with pytest.raises(ValueError, match="TimeAwareObservation"):
         WrapperChain(env, "user", needs=STEP_DIRECTIONS)
     with pytest.raises(ValueError, match="Unknown wrapper chain direction"):
@@ -175,7 +180,7 @@ def test_the_outermost_offending_wrapper_is_named_and_unknown_directions_are_ref
 
 
 def test_identity_only_with_pass_through_wrappers() -> None:
-    chain = WrapperChain(Monitor(TimeLimit(Simulator(), 5)), "user", needs=(*MPC_DIRECTIONS, *STEP_DIRECTIONS))
+    chain = WrapperChain(Monitor(gym.wrappers.TimeLimit(Simulator(), 5)), "user", needs=(*MPC_DIRECTIONS, *STEP_DIRECTIONS))
     assert chain.identity
     action = np.array([0.3, 2.0])
     np.testing.assert_array_equal(chain.action_to_simulator(action), action)
@@ -207,3 +212,20 @@ def test_registered_spec_reads_the_first_env_under_vec_wrappers() -> None:
     assert spec is not None and spec.id == "Pendulum-v1" and changed
     spec, changed = registered_spec(VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")])))
     assert spec.id == "Pendulum-v1" and not changed
+
+
+def test_gymnasiums_time_limit_passes_also_after_rl_zoo3_replaced_it() -> None:
+    """rl-zoo3 replaces ``gymnasium.wrappers.TimeLimit`` by a subclass on import: envs made before (the original) and
+    after (the subclass) are both pass-through, whichever was imported first."""
+    code = (
+        "import gymnasium as gym\n"
+        "from gymnasium.wrappers import TimeLimit as Original\n"
+        "import rl_zoo3.gym_patches\n"
+        "from sb3_naf.common.env_util import STEP_DIRECTIONS, WrapperChain\n"
+        "assert gym.wrappers.TimeLimit is not Original\n"
+        "for env in (Original(gym.make('Pendulum-v1').unwrapped, 5), gym.make('Pendulum-v1')):\n"
+        "    assert WrapperChain(env, 'user', needs=STEP_DIRECTIONS).identity\n"
+    )
+    pytest.importorskip("rl_zoo3")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]

@@ -39,11 +39,15 @@ MPC_DIRECTIONS: tuple[str, ...] = ("action_from_simulator",)
 #: the simulator's, the simulator's observation and reward to the wrapped env's.
 STEP_DIRECTIONS: tuple[str, ...] = ("action_to_simulator", "observation_from_simulator", "reward_from_simulator")
 
+#: Gymnasium's own TimeLimit, also once rl-zoo3 has replaced ``gymnasium.wrappers.TimeLimit`` by its subclass
+#: (``rl_zoo3.gym_patches``, on import): envs made before the patch have the original, those made after the subclass.
+_TIME_LIMIT: type = next(c for c in gym.wrappers.TimeLimit.__mro__ if c.__module__.startswith("gymnasium.wrappers"))
+
 #: Wrappers that change nothing a model step must reproduce (SB3's Monitor, Gymnasium's checks and time limit: an
 #: imagined rollout is cut after ``l`` steps by the caller, and its cut-off is a truncation anyway).
 _PASS_THROUGH_WRAPPERS: tuple[type, ...] = (
     Monitor,
-    gym.wrappers.TimeLimit,
+    _TIME_LIMIT,
     gym.wrappers.OrderEnforcing,
     gym.wrappers.PassiveEnvChecker,
 )
