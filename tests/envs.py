@@ -1,4 +1,5 @@
-"""Minimal gymnasium environments used by the tests (no rendering, deterministic given the seed)."""
+"""Minimal gymnasium environments used by the tests (deterministic given the seed; the registered ones render blank
+``rgb_array`` frames)."""
 
 from typing import Any
 
@@ -63,7 +64,25 @@ class BanditEnv(gym.Env):
         return obs, reward, True, False, {}
 
 
-class LinearQuadraticEnv(gym.Env):
+class BlankFramesEnv(gym.Env):
+    """
+    Base of the registered test envs: they take ``render_mode="rgb_array"``, which SB3 passes when it makes an env from
+    its id (``maybe_make_env``, ``make_vec_env``), and render blank frames (there is nothing to draw).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, render_mode: str | None = None) -> None:
+        super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+
+    def render(self) -> np.ndarray | None:
+        return np.zeros((32, 32, 3), np.uint8) if self.render_mode == "rgb_array" else None
+
+
+class LinearQuadraticEnv(BlankFramesEnv):
     """
     Discrete-time linear-quadratic regulator: ``x' = A x + B u``, reward ``-(x^T Q x + u^T R u)``.
 
@@ -83,8 +102,9 @@ class LinearQuadraticEnv(gym.Env):
         state_bound: float = 5.0,
         horizon: int = 20,
         init_center: Any = None,
+        render_mode: str | None = None,
     ) -> None:
-        super().__init__()
+        super().__init__(render_mode)
         self.a, self.b, self.q, self.r = (np.atleast_2d(np.asarray(m, dtype=np.float64)) for m in (a, b, q, r))
         self.state_dim, self.action_dim = self.b.shape
         self.init_scale = init_scale
@@ -150,15 +170,15 @@ def discounted_lqr_gain(
     return np.linalg.solve(r + gamma * b.T @ p @ b, gamma * b.T @ p @ a)
 
 
-class EpisodeTagEnv(gym.Env):
+class EpisodeTagEnv(BlankFramesEnv):
     """
     Observations ``[episode_id, t]``: a random id drawn at each reset and the step count, so that every stored
     transition names its episode and step. Episodes terminate with probability ``terminate_prob`` per step and are
     truncated by the registered TimeLimit; the reward is ``t`` (non-zero, distinct per step).
     """
 
-    def __init__(self, terminate_prob: float = 0.1) -> None:
-        super().__init__()
+    def __init__(self, terminate_prob: float = 0.1, render_mode: str | None = None) -> None:
+        super().__init__(render_mode)
         self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.terminate_prob = terminate_prob

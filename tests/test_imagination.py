@@ -329,16 +329,17 @@ def test_imagination_setup_errors() -> None:
     time_aware = NAF("MlpPolicy", TimeAwareObservation(gym.make("Reacher-v5")), **small(), **paper_schedule(1, 2))
     with pytest.raises(ValueError, match="TimeAwareObservation"):
         time_aware.learn(10, callback=ImaginationRolloutCallback("true"))
+    with pytest.warns(UserWarning, match="`n_steps=3` is ignored because a custom `replay_buffer_class`"):
+        n_step = NAF("MlpPolicy", "Reacher-v5", n_steps=3, **small(), **paper_schedule(1, 2))
     with pytest.raises(ValueError, match="n_steps=1"):
-        NAF("MlpPolicy", "Reacher-v5", n_steps=3, **small(), **paper_schedule(1, 2)).learn(
-            10, callback=ImaginationRolloutCallback()
-        )
+        n_step.learn(10, callback=ImaginationRolloutCallback())
 
 
 def test_true_imagination_reproduces_pure_wrappers() -> None:
     """A RescaleAction(-2, 2) training env: imagined actions are stored scaled in its space, the simulator gets them
     unscaled (the exact replay of the recorded step checks the recorded observation)."""
-    env = RescaleAction(gym.make("Reacher-v5"), -2.0, 2.0)
+    # float32 bounds, as the action space's (float64 ones make gymnasium warn that it lowers their precision)
+    env = RescaleAction(gym.make("Reacher-v5"), np.full(2, -2.0, np.float32), np.full(2, 2.0, np.float32))
     model = NAF("MlpPolicy", env, seed=0, **small(), **paper_schedule(1, 2))
     callback = ImaginationRolloutCallback("true", rollout_length=2, n_rollouts=4, rollout_freq=10)
     model.learn(60, callback=callback)

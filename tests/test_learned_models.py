@@ -13,10 +13,19 @@ from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback
 from sb3_naf.common.buffers import paper_schedule
 from sb3_naf.control import KLConstrainedILQG, LinearGaussianController
 from sb3_naf.dynamics import TVLGModel
+from sb3_naf.dynamics.tvlg import no_terminations
+
+#: TVLGModel.from_env warns that no termination rule is known for the test env: it never terminates, so say so
+NO_TERMINATIONS = {"termination_fn": no_terminations}
 
 
 def small() -> dict:
     return {"learning_starts": 20, "batch_size": 16, "buffer_size": 5_000, "policy_kwargs": {"net_arch": [16, 16]}}
+
+
+def lq_tvlg() -> TVLGModel:
+    """What LearnedILQGCallback builds by default for the test env (TVLGModel.from_env), without its warning."""
+    return TVLGModel.from_env(gym.make(LINEAR_QUADRATIC_ID), **NO_TERMINATIONS)
 
 
 def episodes_in_buffer(buffer, length: int) -> list[dict[str, np.ndarray]]:
@@ -43,7 +52,9 @@ def episodes_in_buffer(buffer, length: int) -> list[dict[str, np.ndarray]]:
 def test_ilqg_episodes_are_stored_as_sb3_stores_its_own_and_counted(algo) -> None:
     model = algo("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
     callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2, store_episodes=6)
-    model.learn(200, callback=callback)  # 10 episodes of the algorithm
+    # the callback's default TVLG model (TVLGModel.from_env of its env) tells that it predicts no terminations
+    with pytest.warns(UserWarning, match=f"No termination rule on observations is known for {LINEAR_QUADRATIC_ID}"):
+        model.learn(200, callback=callback)  # 10 episodes of the algorithm
     assert model.num_timesteps == 200  # only the algorithm's steps
     assert callback.n_fits >= 4 and callback.kl.n_steps == callback.n_fits
     assert callback.n_mpc_episodes >= 3
@@ -71,6 +82,15 @@ def test_ilqg_episodes_are_stored_as_sb3_stores_its_own_and_counted(algo) -> Non
         assert episode["timeouts"][-1]  # a time-limit cut: SB3 bootstraps through it
     # the iLQG controller's actions stay within the env's bounds (it plans in env units)
     assert callback.lg_controller is not None and callback.lg_controller.clip
+
+
+def test_from_env_warns_when_no_termination_rule_is_known_unless_one_is_given() -> None:
+    env = gym.make(LINEAR_QUADRATIC_ID)
+    with pytest.warns(UserWarning, match=f"No termination rule on observations is known for {LINEAR_QUADRATIC_ID}"):
+        assert TVLGModel.from_env(env).termination_fn is no_terminations
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert TVLGModel.from_env(env, **NO_TERMINATIONS).custom_termination
 
 
 def test_kl_ilqg_on_tvlg_models_learned_from_data_converges_to_lqr() -> None:
@@ -125,7 +145,7 @@ def test_kl_ilqg_on_tvlg_models_learned_from_data_converges_to_lqr() -> None:
 
 def test_imagination_from_the_tvlg_model_starts_after_its_first_fit() -> None:
     model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small(), **paper_schedule(1, 3))
-    tvlg = TVLGModel.from_env(gym.make(LINEAR_QUADRATIC_ID))
+    tvlg = lq_tvlg()
     learned = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=3)
     imagination = ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=5)
     model.learn(59, callback=[learned, imagination])  # 2 episodes + 19 steps: no fit yet
@@ -152,8 +172,9 @@ def test_a_widely_varying_start_warns_and_a_fixed_one_does_not() -> None:
 
 def test_save_and_load_restore_the_store_the_controller_and_the_fit(tmp_path) -> None:
     model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
-    callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2)
-    model.learn(120, callback=callback)
+    callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2)  # its default TVLG model: restored by load below
+    with pytest.warns(UserWarning, match="No termination rule on observations is known"):
+        model.learn(120, callback=callback)
     assert callback.lg_controller is not None
     path = str(tmp_path / "learned")
     callback.save(path)
@@ -199,7 +220,7 @@ def test_mpc_plans_on_a_fitted_tvlg_model_from_observations_and_time_steps() -> 
         obs[i, 0] = env.reset(seed=i)[0]
         for t in range(20):
             obs[i, t + 1] = env.step(actions[i, t].astype(np.float32))[0]
-    model = TVLGModel.from_env(env, reward_fn=reward_fn).fit(obs, actions)
+    model = TVLGModel.from_env(env, reward_fn=reward_fn, **NO_TERMINATIONS).fit(obs, actions)
     mpc = MPCController(model, env, horizon=10, iterations=2)
 
     def episode_return(policy) -> float:
@@ -243,7 +264,7 @@ def test_the_tvlg_model_of_a_domain_gets_its_exact_observation_reward(env_id: st
 def test_same_seed_same_replay_buffer_with_ilqg_episodes() -> None:
     def buffer(seed: int) -> tuple[np.ndarray, np.ndarray]:
         model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=seed, **small())
-        model.learn(160, callback=LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2))
+        model.learn(160, callback=LearnedILQGCallback(lq_tvlg(), ilqg_fraction=0.5, refit_every=2))
         n = model.replay_buffer.size()
         return model.replay_buffer.observations[:n].copy(), model.replay_buffer.actions[:n].copy()
 
@@ -262,7 +283,7 @@ def test_a_failed_kl_step_leaves_epsilon_unchanged_at_the_next_refit(failure: st
     epsilon does not shrink tenfold, since the controller never changed.
     """
     model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
-    callback = LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2)
+    callback = LearnedILQGCallback(lq_tvlg(), ilqg_fraction=0.5, refit_every=2)
     model.learn(100, callback=callback)
     assert callback.lg_controller is not None and callback.kl.n_failures == 0
     step = callback.kl.step
@@ -303,7 +324,7 @@ def test_epsilon_adapts_on_the_predicted_gain_since_the_last_measured_controller
     them (not the last step's prediction alone against returns several steps apart).
     """
     model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
-    callback = LearnedILQGCallback(ilqg_fraction=0.2, refit_every=2)
+    callback = LearnedILQGCallback(lq_tvlg(), ilqg_fraction=0.2, refit_every=2)
     events: list[tuple[str, float]] = []
     model.learn(20, callback=callback)  # set up (the KL object's bounds), no refit yet
     step, adjust = callback.kl.step, callback.kl.adjust_epsilon
@@ -342,7 +363,7 @@ def test_same_seed_same_buffers_with_each_learned_model(kind: str) -> None:
         model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=seed, **small(), **paper_schedule(1, 3))
         callbacks: list = []
         if kind == "tvlg":
-            dynamics = TVLGModel.from_env(gym.make(LINEAR_QUADRATIC_ID))
+            dynamics = lq_tvlg()
             callbacks.append(LearnedILQGCallback(dynamics, ilqg_fraction=0.5, refit_every=2))
             kwargs: dict = {}
         else:

@@ -21,6 +21,10 @@ from sb3_naf.callbacks import MPCEpisodeCallback, default_mpc_factory
 from sb3_naf.control import MPCController
 from sb3_naf.dynamics import MujocoModel
 
+#: RescaleAction(-2, 2) bounds for Reacher-v5, float32 as its action space (float64 ones make gymnasium warn that it
+#: lowers their precision)
+LOW, HIGH = np.full(2, -2.0, np.float32), np.full(2, 2.0, np.float32)
+
 
 class ConstantController:
     """A fixed action, in the units of the env it was made for."""
@@ -74,7 +78,7 @@ def test_mpc_episodes_under_rescale_action_store_what_the_simulator_got(small_kw
     """x < 1, training env in RescaleAction(-2, 2): the private env has the wrapper too, the controller's plan
     reaches the simulator unchanged, and the buffer holds it scaled in the training env's action space."""
     planned: list[np.ndarray] = []
-    env = RescaleAction(gym.make("Reacher-v5"), -2.0, 2.0)
+    env = RescaleAction(gym.make("Reacher-v5"), LOW, HIGH)
     model = NAF("MlpPolicy", env, seed=0, **small_kwargs)
     callback = MPCEpisodeCallback(0.5, mpc_factory(planned))
     model.learn(50, callback=callback)
@@ -90,7 +94,7 @@ def test_mpc_one_under_rescale_action_with_two_envs(small_kwargs: dict, simulato
     """x = 1 with RescaleAction(-2, 2) on two envs: MPC's planned actions are the simulators' actions."""
     planned: list[np.ndarray] = []
     env = make_vec_env(
-        "Reacher-v5", n_envs=2, seed=0, wrapper_class=RescaleAction, wrapper_kwargs={"min_action": -2.0, "max_action": 2.0}
+        "Reacher-v5", n_envs=2, seed=0, wrapper_class=RescaleAction, wrapper_kwargs={"min_action": LOW, "max_action": HIGH}
     )
     model = NAF("MlpPolicy", env, seed=0, **{**small_kwargs, "learning_starts": 5})
     model.learn(10, callback=MPCEpisodeCallback(1.0, mpc_factory(planned)))
@@ -152,7 +156,7 @@ def test_unreproducible_envs_are_refused_or_built_by_env_factory(small_kwargs: d
     callback = MPCEpisodeCallback(0.5, fixed, env_factory=lambda: Unrecorded(gym.make("Reacher-v5")))
     model.learn(50, callback=callback)
     assert isinstance(callback.env, Unrecorded) and callback.n_mpc_episodes == 1
-    wrong = MPCEpisodeCallback(0.5, fixed, env_factory=lambda: RescaleAction(gym.make("Reacher-v5"), -2.0, 2.0))
+    wrong = MPCEpisodeCallback(0.5, fixed, env_factory=lambda: RescaleAction(gym.make("Reacher-v5"), LOW, HIGH))
     with pytest.raises(ValueError, match="action_space"):
         model.learn(10, callback=wrong)
     stacked = VecFrameStack(DummyVecEnv([lambda: gym.make("Reacher-v5")]), n_stack=2)

@@ -24,6 +24,8 @@ from stable_baselines3.common.noise import NormalActionNoise
 from sb3_naf import NAF
 from sb3_naf.callbacks import LearnedILQGCallback, MPCEpisodeCallback, default_mpc_factory
 from sb3_naf.common.trajectories import TrajectoryStore
+from sb3_naf.dynamics import TVLGModel
+from sb3_naf.dynamics.tvlg import no_terminations
 
 #: sb3_naf's fixed-target 3-link Reacher, started at rest from the nominal joints (start_noise=0): every reset gives
 #: the same observation; short episodes (MPC on the true model costs ~15 ms per step here)
@@ -168,7 +170,9 @@ def test_learned_ilqg_callback_resume_is_go_on(tmp_path: Path) -> None:
     """iLQG-x on TVLG fits: the trajectory store, the controller, the KL bound's history and the TVLG fit too."""
 
     def make_callback() -> LearnedILQGCallback:
-        return LearnedILQGCallback(ilqg_fraction=0.5, refit_every=2, store_episodes=6)
+        # the test env never terminates: say so (TVLGModel.from_env warns that it knows no termination rule)
+        tvlg = TVLGModel.from_env(make_lq(), termination_fn=no_terminations)
+        return LearnedILQGCallback(tvlg, ilqg_fraction=0.5, refit_every=2, store_episodes=6)
 
     epsilons: list[list[float]] = []  # run A's, then run B's
 

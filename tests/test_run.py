@@ -14,6 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import BitFlippingEnv, FakeImageEnv
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecNormalize
@@ -218,7 +219,7 @@ def test_separate_towers(pendulum_env, small_kwargs):
 
 
 def test_callbacks_and_evaluate_policy(tmp_path, small_kwargs):
-    eval_env = gym.make("Pendulum-v1", max_episode_steps=50)
+    eval_env = Monitor(gym.make("Pendulum-v1", max_episode_steps=50))
     env = gym.make("Pendulum-v1", max_episode_steps=50)
     eval_callback = EvalCallback(
         eval_env, n_eval_episodes=1, eval_freq=60, log_path=str(tmp_path / "eval"), best_model_save_path=str(tmp_path / "best")

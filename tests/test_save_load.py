@@ -188,7 +188,8 @@ def test_save_to_file_object_and_path_variants(tmp_path, small_kwargs, observati
     buffer.seek(0)
     np.testing.assert_array_equal(NAF.load(buffer).predict(observations, deterministic=True)[0], expected)
     # No suffix: ".zip" is appended; a missing parent folder is created
-    model.save(tmp_path / "new_folder" / "model")
+    with pytest.warns(UserWarning, match="new_folder' does not exist. Will create it."):
+        model.save(tmp_path / "new_folder" / "model")
     assert (tmp_path / "new_folder" / "model.zip").is_file()
     np.testing.assert_array_equal(NAF.load(tmp_path / "new_folder" / "model").predict(observations)[0], expected)
     # A str path

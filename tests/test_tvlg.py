@@ -145,7 +145,8 @@ def test_prior_fits_fewer_episodes_than_dimensions(prior: str) -> None:
     obs, act = rollouts(system, 3, rng)  # N = 3 < dx + du = 5
     test_obs, test_act = rollouts(system, 50, rng)
     model = TVLGModel(DX, DU, prior=prior, seed=0).fit(obs, act)
-    plain = TVLGModel(DX, DU, prior=None).fit(obs, act)
+    with pytest.warns(UserWarning, match=r"TVLGModel\(prior=None\) fitted 20 of 20 time steps on at most"):
+        plain = TVLGModel(DX, DU, prior=None).fit(obs, act)
     for m in (model, plain):
         assert np.all(np.isfinite(m.F)) and np.all(np.isfinite(m.f)) and np.all(np.isfinite(m.covariance))
         np.linalg.cholesky(m.covariance)
