@@ -24,7 +24,9 @@ Variants (``--variants``):
 - ``td3_imr``: SB3's TD3 (``zoo_configs/td3.yml``) + ImR on the true model, the same schedule
 - ``naf_imr_tvlg``, ``naf_ilqg0.5``, ``naf_imr_tvlg_ilqg0.5``: learned local models (``LearnedILQGCallback``: TVLG
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
-  episodes), run by ``benchmarks/learned_models.py``
+  episodes), run by ``benchmarks/learned_models.py``; ``_mean``: the TVLG mean prediction
+  (``TVLGModel(imagination_noise=False)``), ``_dis<x>``: each rollout cut before its first step whose input distance
+  from the fit's data at its t exceeds x (``TVLGModel.disagreement``)
 
 Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env).
 Table 2's form: best evaluation return and the real episodes needed to come within 5% of that best value; also the
@@ -99,6 +101,11 @@ VARIANTS = (
     "naf_imr_ensemble_known_mean_tau_l3_fresh",
     "naf_imr_ensemble_known_mean_tau_l3_from4000",
     "naf_imr_ensemble_known_mean_tau_l3_dis0.05",
+    # TVLG rollouts cut where they leave the fitted data (TVLGModel.disagreement, benchmarks/results/tvlg_fit_Peg-v0.md),
+    # with the mean prediction (_mean: TVLGModel(imagination_noise=False))
+    "naf_imr_tvlg_mean_tau_l3",
+    "naf_imr_tvlg_mean_tau_l3_dis1.5",
+    "naf_imr_tvlg_mean_tau_l3_dis1.2",
 )
 LABELS = {
     "naf": "NAF",
@@ -137,6 +144,11 @@ LABELS = {
     "target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3_dis0.05": "NAF + ImR (ensemble mean, known reward, l = 3, rollouts cut where the "
     "elites disagree by more than 0.05), target rate per real step",
+    "naf_imr_tvlg_mean_tau_l3": "NAF + ImR (TVLG mean, l = 3), target rate per real step",
+    "naf_imr_tvlg_mean_tau_l3_dis1.5": "NAF + ImR (TVLG mean, l = 3, rollouts cut at input distance 1.5), target rate "
+    "per real step",
+    "naf_imr_tvlg_mean_tau_l3_dis1.2": "NAF + ImR (TVLG mean, l = 3, rollouts cut at input distance 1.2), target rate "
+    "per real step",
 }
 
 
@@ -204,7 +216,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if dynamics == "tvlg" or ilqg_fraction > 0:
         # Algorithm 2 with learned local models: TVLG refits on the last 10 real episodes every 5, a KL-iLQG step per
         # refit and iLQG-x episodes (counted as real samples, like MPC's)
-        tvlg = TVLGModel.from_env(gym.make(env_id))
+        tvlg = TVLGModel.from_env(gym.make(env_id), imagination_noise="mean" not in variant.split("_"))
         mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=10)
         callbacks.append(mpc)
     if fraction > 0:
@@ -229,7 +241,8 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
             rollout_freq=(lambda t: length if t >= begin else 10**9) if begin else length,
             stop_after_episodes=imagination_stop(variant),
             max_validation_error=VALIDATION_BOUND if "guard" in parts else None,
-            # _dis<x>: each rollout ends before its first step where the elites disagree by more than x
+            # _dis<x>: each rollout ends before its first step where the model's disagreement exceeds x (the elites'
+            # spread; the TVLG model's input distance)
             max_disagreement=next((float(p[3:]) for p in parts if p.startswith("dis") and p[3:]), None),
         )
         callbacks.append(imagination)

@@ -159,6 +159,21 @@ def test_imagination_from_the_tvlg_model_starts_after_its_first_fit() -> None:
     assert buffer.size() == 200  # imagined rows never enter the real buffer
 
 
+def test_max_disagreement_cuts_tvlg_rollouts_where_they_leave_the_fitted_data() -> None:
+    def run(bound: float | None) -> ImaginationRolloutCallback:
+        model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small(), **paper_schedule(1, 3))
+        tvlg = lq_tvlg()
+        learned = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=3)
+        imagination = ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=5, max_disagreement=bound)
+        model.learn(200, callback=[learned, imagination])
+        return imagination
+
+    free, cut = run(None), run(1.0)
+    assert free.n_cut_by_disagreement == 0 and cut.n_cut_by_disagreement > 0
+    assert cut.n_transitions + cut.n_cut_by_disagreement == free.n_transitions  # the same rollouts, cut
+    assert run(1e9).n_transitions == free.n_transitions
+
+
 def test_a_widely_varying_start_warns_and_a_fixed_one_does_not() -> None:
     fixed = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
     with warnings.catch_warnings(record=True) as caught:

@@ -618,13 +618,57 @@ def test_fit_store_equals_fit_on_the_arrays() -> None:
 
 # ---------------------------------------------------------------------------------------------------------------------
 # Persistence and construction
+def test_disagreement_is_the_input_distance_at_each_time_step(fitted) -> None:
+    model, _, _, (obs, act, _) = fitted
+    # The fit's own inputs at t: sqrt(d^2 / p) with d^2 under the posterior of the inputs at t, about 1 on average.
+    t = np.repeat(np.arange(10), 30)
+    x, u = obs[:, :-1].transpose(1, 0, 2).reshape(-1, DX), act.transpose(1, 0, 2).reshape(-1, DU)
+    distance = model.disagreement(model.states_from_observations(x, t), u)
+    assert distance.shape == (300,) and np.all(distance >= 0)
+    assert 0.7 < np.sqrt(np.mean(distance**2)) < 1.1
+    # The formula, for one point: the posterior covariance of [x; u] at t = 4 (the NIW formula of the fit) inverted.
+    z = np.concatenate([obs[:, 4], act[:, 4]], axis=1)
+    mean, s_hat = z.mean(axis=0), np.cov(z.T, bias=True)
+    pooled = np.concatenate([obs[:, :-1], act], axis=2).reshape(-1, DX + DU)
+    mu0, sigma0 = pooled.mean(axis=0), np.cov(pooled.T, bias=True)
+    n = 30.0
+    posterior = (n * s_hat + sigma0 + n / (n + 1) * np.outer(mean - mu0, mean - mu0)) / (n + 1)
+    query = mean + 3.0 * np.sqrt(np.diag(posterior))
+    expected = np.sqrt((query - mean) @ np.linalg.solve(posterior, query - mean) / (DX + DU))
+    state = model.states_from_observations(query[None, :DX], np.array([4]))
+    np.testing.assert_allclose(model.disagreement(state, query[None, DX:]), [expected], rtol=1e-4)
+    # Far from the data the distance grows with the offset; the same point at another t is measured there.
+    far = model.disagreement(model.states_from_observations((mean[:DX] + 10.0)[None], np.array([4])), mean[None, DX:])
+    assert far[0] > 3.0 * np.sqrt(np.mean(distance**2))
+
+
+def test_the_disagreement_of_rollouts_is_measured_at_each_step_s_time_index(fitted) -> None:
+    from sb3_naf.callbacks.imagination_guards import cut_by_disagreement, rollout_disagreement
+
+    model = fitted[0]
+    rng = np.random.default_rng(4)
+    starts = ImaginationStarts(rng.standard_normal((6, DX)), np.array([0, 1, 2, 3, 7, 9]))
+    rollouts = model.imagine(starts, policy, 3)
+    spread = rollout_disagreement(rollouts, model, starts.time_steps)
+    for i, k in zip(*np.nonzero(rollouts.valid), strict=True):
+        state = model.states_from_observations(rollouts.observations[i, k][None], np.array([starts.time_steps[i] + k]))
+        np.testing.assert_array_equal(spread[i, k], model.disagreement(state, rollouts.actions[i, k][None])[0])
+    assert np.all(np.isnan(spread[~rollouts.valid])) and (~rollouts.valid).any()  # the starts at t = 9 end at T = 10
+    bound = float(np.nanmedian(spread))
+    cut, n_cut = cut_by_disagreement(rollouts, model, bound, starts.time_steps)
+    beyond = np.cumsum(np.nan_to_num(spread) > bound, axis=1) > 0
+    np.testing.assert_array_equal(cut.valid, rollouts.valid & ~beyond)
+    assert n_cut == int((rollouts.valid & beyond).sum()) > 0
+
+
 def test_save_load_reproduces_the_fit_exactly(fitted, tmp_path) -> None:
     model = fitted[0]
     model.seed(5)  # the seed is saved with the model
     path = tmp_path / "tvlg.npz"
     model.save(path)
     loaded = TVLGModel.load(path)
-    for name in ("F", "f", "covariance", "counts", "x0_mean", "x0_covariance", "global_F", "reward_g", "reward_H"):
+    names = ("F", "f", "covariance", "counts", "input_mean", "input_precision", "x0_mean", "x0_covariance", "global_F")
+    for name in (*names, "reward_g", "reward_H"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(model, name))
     assert loaded.horizon == model.horizon and loaded.n_fits == model.n_fits and loaded.reward_c == model.reward_c
     assert loaded.prior == model.prior and loaded.user_seeded and loaded.reward_fit_rmse == model.reward_fit_rmse
@@ -633,6 +677,7 @@ def test_save_load_reproduces_the_fit_exactly(fitted, tmp_path) -> None:
     actions = rng.standard_normal((5, DU))
     for a, b in zip(model.step(states, actions), loaded.step(states, actions), strict=True):
         np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(loaded.disagreement(states, actions), model.disagreement(states, actions))
     # Both restart their random numbers from the saved seed.
     starts = ImaginationStarts(rng.standard_normal((3, DX)), np.zeros(3, dtype=int))
     model.seed(5)

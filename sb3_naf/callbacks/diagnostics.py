@@ -11,6 +11,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
+from sb3_naf.callbacks.imagination_guards import rollout_disagreement
 from sb3_naf.dynamics.base import DynamicsModel, ImaginationStarts, ImaginedRollouts
 
 
@@ -23,7 +24,8 @@ class RolloutErrors(NamedTuple):
     reward: np.ndarray
     #: (l,) rollouts compared at each step (both still running)
     n_compared: np.ndarray
-    #: (l,) mean over rollouts of the ensemble members' disagreement (NaN for a model without members)
+    #: (l,) mean over rollouts of the model's disagreement (the ensemble's spread, the TVLG input distance; NaN for a
+    #: model without one)
     disagreement: np.ndarray
 
 
@@ -58,7 +60,7 @@ def rollout_errors(
     :param truth_model: the true simulator (a :class:`~sb3_naf.dynamics.MujocoModel` that recorded the starts)
     :param starts: the starts both began from (with the simulator records the true model needs)
     :param observation_std: (obs_dim,) per-dimension std of the real observations, the error's scale
-    :param learned_model: the learned model, for its members' disagreement (``LearnedDynamicsModel.disagreement``)
+    :param learned_model: the learned model, for its disagreement (``LearnedDynamicsModel.disagreement``)
     :return: the errors per step k
     """
     length = imagined.actions.shape[1]
@@ -71,18 +73,15 @@ def rollout_errors(
     reward_error = np.full(length, np.nan)
     disagreement = np.full(length, np.nan)
     n_compared = both.sum(axis=0)
-    member_spread = getattr(learned_model, "disagreement", None)
+    spread = None if learned_model is None else rollout_disagreement(imagined, learned_model, starts.time_steps)
     for k in range(length):
         rows = both[:, k]
         if not rows.any():
             continue
         obs_error[k] = float(np.sqrt(np.mean(diff[rows, k] ** 2)))
         reward_error[k] = float(np.mean(np.abs(imagined.rewards[rows, k] - truth.rewards[rows, k])))
-        if callable(member_spread):
-            obs_k = imagined.observations.reshape(m, length, -1)[rows, k]
-            spread = member_spread(obs_k, imagined.actions[rows, k])
-            if spread is not None:
-                disagreement[k] = float(np.mean(spread))
+        if spread is not None:
+            disagreement[k] = float(np.mean(spread[rows, k]))
     return RolloutErrors(obs_error, reward_error, n_compared, disagreement)
 
 

@@ -113,8 +113,9 @@ class ImaginationRolloutCallback(BaseCallback):
         first fit. A :class:`~sb3_naf.dynamics.LearnedDynamicsModel` fitted elsewhere (TVLG) imagines once fitted
     :param model_train_kwargs: keyword arguments of ``fit_replay_buffer``
     :param max_disagreement: for a model with a :meth:`~sb3_naf.dynamics.LearnedDynamicsModel.disagreement` (the
-        ensemble): a rollout is cut off before its first step whose disagreement exceeds this (the rollout ends there
-        as a truncation; logged ``imagination/cut_by_disagreement``); None: rollouts run their length
+        ensemble's spread, the TVLG model's input distance): a rollout is cut off before its first step whose
+        disagreement exceeds this (the rollout ends there as a truncation; logged ``imagination/cut_by_disagreement``);
+        None: rollouts run their length
     :param max_validation_error: a :class:`~sb3_naf.dynamics.BufferFittedModel` is checked after each refit on the
         last ``validation_size`` real transitions: the RMS error of its mean one-step prediction, in units of the real
         observations' std (``model/validation_error``; no simulator needed). While it exceeds this bound, no
@@ -447,7 +448,7 @@ class ImaginationRolloutCallback(BaseCallback):
         rollouts = self.dynamics.imagine(starts, self._policy(m), length)
         if self.max_disagreement is not None:
             assert isinstance(self.dynamics, LearnedDynamicsModel)
-            rollouts, n_cut = cut_by_disagreement(rollouts, self.dynamics, self.max_disagreement)
+            rollouts, n_cut = cut_by_disagreement(rollouts, self.dynamics, self.max_disagreement, starts.time_steps)
             self.n_cut_by_disagreement += n_cut
             self.logger.record("imagination/cut_by_disagreement", self.n_cut_by_disagreement)
         self.rollout_seconds += time.perf_counter() - start

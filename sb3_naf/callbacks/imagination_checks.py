@@ -121,7 +121,10 @@ def check_dynamics(
     if max_disagreement is not None and (
         not isinstance(dynamics, LearnedDynamicsModel) or type(dynamics).disagreement is LearnedDynamicsModel.disagreement
     ):
-        raise ValueError(f"max_disagreement needs a model that measures its disagreement (an EnsembleModel), got {dynamics!r}")
+        raise ValueError(
+            "max_disagreement needs a model that measures its disagreement (an EnsembleModel or a TVLGModel), "
+            f"got {dynamics!r}"
+        )
     action_shape = env.action_space.shape
     if dynamics.action_dim != int(np.prod(action_shape)):
         raise ValueError(

@@ -5,6 +5,8 @@ much) and the validation check (``max_validation_error``: no rollouts after a re
 transitions too badly).
 """
 
+from typing import Any
+
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
@@ -12,24 +14,50 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_naf.dynamics.base import BufferFittedModel, ImaginedRollouts, LearnedDynamicsModel
 
 
+def rollout_disagreement(rollouts: ImaginedRollouts, dynamics: Any, time_steps: np.ndarray) -> np.ndarray | None:
+    """
+    The model's ``disagreement`` at each valid step of the rollouts, on the model's own states: the observations, or
+    [x, t] with t = the start's time step + k for a model on time-indexed states (``states_from_observations``: TVLG).
+
+    :param rollouts: m rollouts of length l
+    :param dynamics: the model that made them
+    :param time_steps: (m,) the starts' time steps
+    :return: (m, l), NaN at invalid steps; None for a model that does not measure its disagreement
+    """
+    valid = rollouts.valid
+    m, length = valid.shape
+    flat = rollouts.observations.reshape(m, length, -1)[valid]
+    if not valid.any():
+        return np.full((m, length), np.nan)
+    to_states = getattr(dynamics, "states_from_observations", None)
+    if callable(to_states):
+        time = np.asarray(time_steps).reshape(m, 1) + np.arange(length)[None]
+        flat = to_states(flat, time[valid])
+    values = dynamics.disagreement(flat, rollouts.actions[valid])
+    if values is None:
+        return None
+    spread = np.full((m, length), np.nan)
+    spread[valid] = values
+    return spread
+
+
 def cut_by_disagreement(
-    rollouts: ImaginedRollouts, dynamics: LearnedDynamicsModel, max_disagreement: float
+    rollouts: ImaginedRollouts, dynamics: LearnedDynamicsModel, max_disagreement: float, time_steps: np.ndarray
 ) -> tuple[ImaginedRollouts, int]:
     """
     Ends each rollout before its first step whose disagreement exceeds ``max_disagreement``; the rollout's last kept
     step is then a truncation (it bootstraps).
 
     :param rollouts: m rollouts of length l
-    :param dynamics: the model that made them (its ``disagreement`` of each step's observation and action)
+    :param dynamics: the model that made them (its ``disagreement`` of each step's state and action)
     :param max_disagreement: the bound, in the units of ``dynamics.disagreement``
+    :param time_steps: (m,) the starts' time steps (the time index of a time-indexed model's states)
     :return: the rollouts with the cut steps marked invalid, and the number of steps cut
     """
     valid = rollouts.valid
-    m, length = valid.shape
-    spread = np.zeros((m, length))
-    flat = rollouts.observations.reshape(m, length, -1)
-    spread[valid] = dynamics.disagreement(flat[valid], rollouts.actions[valid])  # type: ignore[index]
-    beyond = np.cumsum(spread > max_disagreement, axis=1) > 0  # that step and all after it
+    spread = rollout_disagreement(rollouts, dynamics, time_steps)
+    assert spread is not None, "max_disagreement needs a model that measures its disagreement"
+    beyond = np.cumsum(np.nan_to_num(spread, nan=0.0) > max_disagreement, axis=1) > 0  # that step and all after it
     kept = valid & ~beyond
     return rollouts._replace(valid=kept, terminated=rollouts.terminated & kept), int((valid & beyond).sum())
 

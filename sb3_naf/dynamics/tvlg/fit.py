@@ -105,6 +105,7 @@ def fit(
 
     self._reset_fit()
     _set_dynamics(self, (F, f, cov), global_fit, counts)
+    _set_input_gaussians(self, mu_hat, sigma, empty, mu_global, sigma_global)
     _fit_start(self, obs[:, 0], sigma_global, floor)
     if self.reward_fn is None and rew is not None:
         c, g, h, rmse = fit_quadratic_reward(points[:, :p], rew[episodes, times], self.reward_ridge)
@@ -182,6 +183,36 @@ def _set_dynamics(
     self.counts = counts.astype(np.int64)
     self.global_F, self.global_f = np.ascontiguousarray(global_F), np.ascontiguousarray(global_f)
     self.global_covariance = np.ascontiguousarray(global_cov)
+
+
+def _set_input_gaussians(
+    self: "TVLGModel",
+    mu_hat: np.ndarray,
+    sigma: np.ndarray,
+    empty: np.ndarray,
+    mu_global: np.ndarray,
+    sigma_global: np.ndarray,
+) -> None:
+    """
+    Store the Gaussian of the fit's inputs z = [x_t; u_t] at each t (its mean and precision, the same posterior
+    covariance and relative ridge the conditioning used; the pooled one where no episode is valid at t): what
+    :meth:`~sb3_naf.dynamics.TVLGModel.disagreement` measures distances in.
+
+    :param mu_hat: (T, dy) the means of y = [x_t; u_t; x_{t+1}]
+    :param sigma: (T, dy, dy) their covariances (posterior under the prior)
+    :param empty: (T,) the time steps without data
+    :param mu_global: (dy,) the pooled mean
+    :param sigma_global: (dy, dy) the pooled covariance
+    """
+    p = self.observation_dim + self.action_dim
+    mean = mu_hat[:, :p].copy()
+    cov = sigma[:, :p, :p].copy()
+    mean[empty], cov[empty] = mu_global[:p], sigma_global[:p, :p]
+    scale = np.diagonal(cov, axis1=-2, axis2=-1)
+    scale = np.maximum(scale, 1e-6 * np.mean(scale, axis=-1, keepdims=True) + 1e-300)  # as condition_gaussian's ridge
+    cov = make_positive_definite(cov + max(self.ridge, 1e-6) * scale[..., :, None] * np.eye(p), 1e-6)
+    self.input_mean = np.ascontiguousarray(mean)
+    self.input_precision = np.ascontiguousarray(np.linalg.inv(cov))
 
 
 def _fit_start(self: "TVLGModel", first_observations: np.ndarray, sigma_global: np.ndarray, floor: float) -> None:

@@ -206,6 +206,10 @@ class TVLGModel(LearnedDynamicsModel):
         self.covariance = np.zeros((0, dx, dx))
         #: (T,) episodes valid at each t
         self.counts = np.zeros(0, dtype=np.int64)
+        #: (T, dx + du) and (T, dx + du, dx + du): mean and precision of the fit's inputs [x_t; u_t] at each t (the
+        #: posterior covariance, ridged), the Gaussian :meth:`disagreement` measures distances in
+        self.input_mean = np.zeros((0, dx + du))
+        self.input_precision = np.zeros((0, dx + du, dx + du))
         #: (dx,) and (dx, dx): the Gaussian of the first observations (biased covariance, eigenvalues floored)
         self.x0_mean = np.zeros(dx)
         self.x0_covariance = np.eye(dx)
@@ -401,6 +405,28 @@ class TVLGModel(LearnedDynamicsModel):
         obs, act, _, _ = self._split(states, actions)
         next_obs = np.atleast_2d(np.asarray(next_states, dtype=np.float64))[:, : self.observation_dim]
         return self._rewards(obs, act, next_obs)
+
+    def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:  # type: ignore[override]
+        """
+        How far each (x, u) lies from the data the linear fit at its t was made on: the Mahalanobis distance of
+        z = [x; u] under the Gaussian of the fit's inputs at t (:attr:`input_mean`, :attr:`input_precision`), per
+        input dimension, sqrt(d^2 / (dx + du)). About 1 for points like the fitted ones, growing where the fit
+        extrapolates. It is the TVLG counterpart of an ensemble's spread for
+        :class:`~sb3_naf.callbacks.ImaginationRolloutCallback`'s ``max_disagreement``: on plain NAF's Peg-v0 episodes
+        the one-step error of the held-out steps with the lowest tenth of distances is 0.10 of the std, of the highest
+        tenth 0.22
+        (``benchmarks/results/tvlg_fit_Peg-v0.md``).
+
+        :param states: (B, obs_dim + 1) [x, t] (t past the horizon uses the last fitted step)
+        :param actions: (B, action_dim), env units (clipped to the bounds)
+        :return: (B,) non-negative
+        """
+        obs, act, _, steps = self._split(states, actions)
+        if len(self.input_mean) != self.horizon:
+            raise RuntimeError("This TVLGModel was saved before it kept the Gaussians of its inputs: refit it first")
+        z = np.concatenate([obs, act], axis=1) - self.input_mean[steps]
+        d2 = np.einsum("bi,bij,bj->b", z, self.input_precision[steps], z)
+        return np.sqrt(np.maximum(d2, 0.0) / z.shape[1])
 
     def linearize(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """

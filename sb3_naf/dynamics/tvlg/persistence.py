@@ -15,8 +15,9 @@ from sb3_naf.dynamics.rewards import observation_reward_fn
 if TYPE_CHECKING:
     from sb3_naf.dynamics.tvlg.model import ObservationRewardFn, ObservationTerminationFn, TVLGModel
 
-#: Version of the file written by :meth:`TVLGModel.save <sb3_naf.dynamics.TVLGModel.save>`.
-SAVE_FORMAT = 1
+#: Version of the file written by :meth:`TVLGModel.save <sb3_naf.dynamics.TVLGModel.save>` (2: with the Gaussians of
+#: the inputs; a format-1 file loads without them, and its model's ``disagreement`` asks for a refit).
+SAVE_FORMAT = 2
 
 
 def _jsonable(value: Any) -> Any:
@@ -77,6 +78,8 @@ def save(self, path: str | Path) -> None:
             "f",
             "covariance",
             "counts",
+            "input_mean",
+            "input_precision",
             "x0_mean",
             "x0_covariance",
             "global_F",
@@ -111,8 +114,8 @@ def load(
         state = json.loads(str(arrays.pop("state")))
     except (KeyError, ValueError) as error:
         raise ValueError(f"{path} is not a TVLGModel file") from error
-    if state.get("format") != SAVE_FORMAT:
-        raise ValueError(f"{path} is not a TVLGModel file of format {SAVE_FORMAT}")
+    if state.get("format") not in (1, SAVE_FORMAT):
+        raise ValueError(f"{path} is not a TVLGModel file of format 1 to {SAVE_FORMAT}")
     if state["custom_reward"] and reward_fn is None:
         raise ValueError(f"The model saved in {path} had a reward_fn, which is not saved: pass it to load()")
     if state["custom_termination"] and termination_fn is None:
