@@ -280,15 +280,15 @@ def test_prior_none_warns_about_time_steps_with_too_few_episodes() -> None:
     with pytest.warns(UserWarning, match=r"prior=None.*10 of 10 time steps.*t=0\.\.9: 2\).*Use a prior"):
         plain = TVLGModel(dx, du, prior=None).fit(obs, act)
     assert np.abs(plain.F - np.concatenate([A, B], axis=1)).max() > 1  # what the warning is about
-    # an exact fit through dx + du + 1 = 9 points: Sigma_t is about the floor (1e-6 of the variance of x_{t+1}, plus
-    # what the ridge leaves), far below the true noise variance 1e-2
+    # an exact fit through dx + du + 1 = 9 points: Sigma_t is about the floor (1e-6 in units of the variances of
+    # x_{t+1}, plus what the ridge leaves), far below the true noise variance 1e-2
     obs9, act9 = episodes(9)
     with pytest.warns(UserWarning, match=r"t=0\.\.9: 9\)"):
         exact = TVLGModel(dx, du, prior=None).fit(obs9, act9)
     for t in range(horizon):
-        output_scale = np.linalg.eigvalsh(np.cov(obs9[:, t + 1].T, bias=True)).max()
-        eigenvalues = np.linalg.eigvalsh(exact.covariance[t])
-        assert eigenvalues[0] == pytest.approx(1e-6 * output_scale, rel=1e-3) and eigenvalues[-1] < 1e-3, t
+        std = np.sqrt(np.diag(np.cov(obs9[:, t + 1].T, bias=True)))
+        eigenvalues = np.linalg.eigvalsh(exact.covariance[t] / np.outer(std, std))
+        assert eigenvalues[0] == pytest.approx(1e-6, rel=1e-3) and np.linalg.eigvalsh(exact.covariance[t])[-1] < 1e-3, t
     # unequal lengths: one entry per run of equal counts; steps without data (the pooled fit) are not named
     with pytest.warns(UserWarning, match=r"9 of 10 time steps.*\(episodes per step: t=0\.\.2: 3, t=3\.\.6: 2, t=7\.\.8: 1\)"):
         TVLGModel(dx, du, prior=None).fit(*episodes(4), lengths=np.array([9, 7, 3, 0]))
@@ -640,6 +640,23 @@ def test_disagreement_is_the_input_distance_at_each_time_step(fitted) -> None:
     # Far from the data the distance grows with the offset; the same point at another t is measured there.
     far = model.disagreement(model.states_from_observations((mean[:DX] + 10.0)[None], np.array([4])), mean[None, DX:])
     assert far[0] > 3.0 * np.sqrt(np.mean(distance**2))
+
+
+def test_an_observation_that_never_varies_gets_no_imagined_noise() -> None:
+    """A fixed target in the observation (Reacher3FixedTarget-v0) stays fixed in sampled rollouts: the covariance
+    floor is relative to each output's variance, not to the largest one."""
+    rng = np.random.default_rng(7)
+    system = random_system(rng, 8, noise=0.05)
+    obs, act = rollouts(system, 12, rng)
+    target = np.full((*obs.shape[:2], 1), 0.3)
+    obs = np.concatenate([obs, target], axis=2)
+    for prior in ("global", "gmm"):
+        model = TVLGModel(DX + 1, DU, reward_fn=lambda o, a, n: -np.sum(n**2, axis=1), prior=prior, seed=0).fit(obs, act)
+        starts = ImaginationStarts(obs[:5, 2], np.full(5, 2))
+        imagined = model.imagine(starts, policy, 4)
+        assert np.abs(imagined.next_observations[..., DX] - 0.3).max() < 1e-8, prior
+        moving = imagined.next_observations[..., :DX] - model.imagine(starts, policy, 4).next_observations[..., :DX]
+        assert np.abs(moving).max() > 1e-3, prior  # the varying outputs keep their noise
 
 
 def test_the_disagreement_of_rollouts_is_measured_at_each_step_s_time_index(fitted) -> None:

@@ -48,9 +48,10 @@ def condition_gaussian(
     :param covariance: (..., d, d)
     :param n_inputs: p, the size of z
     :param ridge: relative ridge on the diagonal of Sigma_zz (see above)
-    :param floor: smallest eigenvalue of the conditional covariance relative to the largest eigenvalue of the
-        marginal covariance of x' (see :func:`make_positive_definite`): scale-free, and meaningful where the residual
-        is (numerically) zero, e.g. an exact fit through p + 1 points
+    :param floor: smallest eigenvalue of the conditional covariance scaled by the marginal variances of x'
+        (D^-1/2 Sigma D^-1/2, D = diag Sigma_{x'x'}; see :func:`make_positive_definite`): scale-free per output, an
+        output that never varies gets (almost) no noise, and meaningful where the residual is (numerically) zero,
+        e.g. an exact fit through p + 1 points
     :return: F (..., d - p, p), f (..., d - p), Sigma (..., d - p, d - p)
     """
     p = n_inputs
@@ -70,9 +71,16 @@ def condition_gaussian(
     marginal = covariance[..., p:, p:]
     sigma = marginal - F @ cov_zz @ np.swapaxes(F, -1, -2)
     # The floor relative to Sigma_{x'x'}, not to the residual itself: a residual that is zero up to rounding (an exact
-    # fit) has a scale of rounding noise, which would make the model almost certain of its prediction.
-    output_scale = np.max(np.abs(np.linalg.eigvalsh(0.5 * (marginal + np.swapaxes(marginal, -1, -2)))), axis=-1)
-    return F, f, make_positive_definite(sigma, floor, output_scale)
+    # fit) has a scale of rounding noise, which would make the model almost certain of its prediction. And relative to
+    # each output's own variance (the floor applied to the correlation-scaled residual): one floor relative to the
+    # largest variance gave an output that never varies (Reacher3FixedTarget-v0's target) a noise std of 0.0023 per
+    # imagined step, where the real data hold none: sampled one-step predictions were 7e4 std units off, 0.10 after
+    # (benchmarks/tvlg_fit.py; its results/tvlg_fit_Reacher3FixedTarget-v0.md now).
+    variance = np.diagonal(marginal, axis1=-2, axis2=-1)
+    variance = np.maximum(variance, 1e-12 * np.max(variance, axis=-1, keepdims=True) + 1e-300)
+    std = np.sqrt(variance)
+    outer = std[..., :, None] * std[..., None, :]
+    return F, f, outer * make_positive_definite(sigma / outer, floor, 1.0)
 
 
 def _moments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -166,8 +174,9 @@ def fit_gaussian_mixture(
     d = points.shape[1]
     min_points = d + 1.0 if min_points is None else float(min_points)
     centre = points.mean(axis=0)
-    scale = points.std(axis=0)
-    scale = np.where(scale > 1e-12 * np.maximum(1.0, np.abs(centre)), scale, 1.0)
+    spread = points.std(axis=0)
+    varies = spread > 1e-12 * np.maximum(1.0, np.abs(centre))
+    scale = np.where(varies, spread, 1.0)
     s_all = (points - centre) / scale
     s = s_all if len(s_all) <= max_points else s_all[np.sort(rng.choice(len(s_all), max_points, replace=False))]
     best: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -199,4 +208,8 @@ def fit_gaussian_mixture(
     if len(s) < len(s_all):
         log_joint = _log_gaussian(s_all, means, covs) + np.log(weights)
         resp = np.exp(log_joint - _logsumexp(log_joint, axis=1)[:, None])
-    return weights, centre + means * scale, covs * np.outer(scale, scale), resp
+    # A coordinate that never varies keeps no variance: the regularisation there (1e-6 in absolute units, its scale
+    # being 1) gave a fixed target in the observation imagined noise (sampled one-step predictions of the GMM-prior fit
+    # 7e4 std units off on Reacher3FixedTarget-v0, 0.11 after: benchmarks/tvlg_fit.py).
+    back = np.where(varies, scale, 0.0)
+    return weights, centre + means * scale, covs * np.outer(back, back), resp
