@@ -716,6 +716,25 @@ def test_save_load_reproduces_the_fit_exactly(fitted, tmp_path) -> None:
     np.testing.assert_array_equal(again.step(states, np.ones((2, DU))).rewards, custom.step(states, np.ones((2, DU))).rewards)
 
 
+def test_a_format_1_file_loads_and_its_disagreement_asks_for_a_refit(fitted, tmp_path) -> None:
+    import json
+
+    model = fitted[0]
+    model.save(tmp_path / "new.npz")
+    with np.load(tmp_path / "new.npz") as data:
+        arrays = {name: data[name] for name in data.files if name not in ("input_mean", "input_precision")}
+    state = json.loads(str(arrays.pop("state")))
+    state["format"] = 1
+    np.savez(tmp_path / "old.npz", state=np.array(json.dumps(state)), **arrays)
+    old = TVLGModel.load(tmp_path / "old.npz")
+    states = model.states_from_observations(np.zeros((2, DX)), np.arange(2))
+    np.testing.assert_array_equal(
+        old.step(states, np.ones((2, DU))).next_states, model.step(states, np.ones((2, DU))).next_states
+    )
+    with pytest.raises(RuntimeError, match="refit"):
+        old.disagreement(states, np.ones((2, DU)))
+
+
 def test_from_env_and_action_clipping() -> None:
     env = gym.make("Pendulum-v1")
     model = TVLGModel.from_env(env, seed=1)
