@@ -117,8 +117,8 @@ def errors_by_distance(
     model: Any, obs: np.ndarray, act: np.ndarray, lengths: np.ndarray, scale: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    :return: per held-out step: the model's input distance (``TVLGModel.disagreement``), the RMS one-step error of
-        its mean prediction and that of "no change" (std units), each (M,)
+    :return: per held-out step: the model's input distance (``TVLGModel.disagreement``) (M,), the squared one-step
+        errors of its mean prediction and those of "no change" per observation dimension (std units), (M, dx) each
     """
     distance, error, still = [], [], []
     for e in range(len(obs)):
@@ -126,9 +126,18 @@ def errors_by_distance(
         x, u, truth = obs[e, :length], act[e, :length], obs[e, 1 : length + 1]
         states = model.states_from_observations(x, np.arange(length))
         distance.append(model.disagreement(states, u))
-        error.append(np.sqrt(np.mean(((model.transition(states, u)[:, :-1] - truth) / scale) ** 2, axis=1)))
-        still.append(np.sqrt(np.mean(((x - truth) / scale) ** 2, axis=1)))
+        error.append(((model.transition(states, u)[:, :-1] - truth) / scale) ** 2)
+        still.append(((x - truth) / scale) ** 2)
     return np.concatenate(distance), np.concatenate(error), np.concatenate(still)
+
+
+def pooled_linear_in_sample(episodes_obs: list[np.ndarray], episodes_act: list[np.ndarray], scale: np.ndarray) -> np.ndarray:
+    """:return: (dx,) RMS error per observation dimension of one least-squares linear model x' = W [x; u; 1] fitted
+    on all transitions and judged on them (in sample): what any linear model in these coordinates leaves"""
+    inputs = np.concatenate([np.c_[o[:-1], a, np.ones(len(a))] for o, a in zip(episodes_obs, episodes_act, strict=True)])
+    targets = np.concatenate([o[1:] for o in episodes_obs])
+    weights, *_ = np.linalg.lstsq(inputs, targets, rcond=None)
+    return np.sqrt(np.mean(((inputs @ weights - targets) / scale) ** 2, axis=0))
 
 
 def no_change_errors(obs: np.ndarray, lengths: np.ndarray, scale: np.ndarray) -> dict[int, float]:
@@ -185,7 +194,13 @@ def main() -> None:
         print(name, {key: round(value, 4) for key, value in row.items() if key.startswith(("mean_", "sample_"))}, flush=True)
     no_change = {f"k{k}": float(np.median([b[k] for b in baseline])) for k in STEPS}
     # the benchmarks' fit: held-out one-step errors by tenths of the input distance
-    distance, error, still = (np.concatenate(parts) for parts in zip(*by_distance, strict=True))
+    distance, error_dims, still_dims = (np.concatenate(parts) for parts in zip(*by_distance, strict=True))
+    error, still = np.sqrt(error_dims.mean(axis=1)), np.sqrt(still_dims.mean(axis=1))
+    per_dimension = {
+        "model": np.sqrt(error_dims.mean(axis=0)).tolist(),
+        "no_change": np.sqrt(still_dims.mean(axis=0)).tolist(),
+        "pooled_linear_in_sample": pooled_linear_in_sample(episodes_obs, episodes_act, scale).tolist(),
+    }
     edges = np.quantile(distance, np.linspace(0.0, 1.0, 11))
     bands = []
     for lo, hi in itertools.pairwise(edges):
@@ -208,6 +223,7 @@ def main() -> None:
         "no_change": no_change,
         "rows": rows,
         "by_distance": bands,
+        "per_dimension": per_dimension,
     }
     write_json(os.path.join(args.out, f"{tag}.json"), result)
     header = ["fit"] + [f"mean, k = {k}" for k in STEPS] + [f"sample, k = {k}" for k in STEPS]
@@ -237,6 +253,12 @@ def main() -> None:
                 ]
                 for b in bands
             ],
+        )
+        + "\n\nThe benchmarks' fit per observation dimension (held-out one-step RMS error, std units), against no change "
+        "and against one linear model fitted on all transitions and judged on them (in sample):\n\n"
+        + markdown_table(
+            ["", *[str(i) for i in range(len(scale))]],
+            [[name.replace("_", " "), *[f"{v:.3f}" for v in values]] for name, values in per_dimension.items()],
         )
         + "\n"
     )
