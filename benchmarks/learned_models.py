@@ -154,8 +154,11 @@ def summary_header(tvlg_variants: list[str], default_length: int) -> list[str]:
     header = ["env", "NAF: median episodes", f"ImR (true), l = {default_length}"]
     for variant in tvlg_variants:
         stop = acceleration.imagination_stop(variant)
+        parts = variant.split("_")
         off = f", off after {stop} episodes" if stop is not None else ""
-        header += [f"ImR (TVLG), l = {acceleration.rollout_length(variant, default_length)}{off}", "recovered"]
+        mean = ", mean" if "mean" in parts else ""
+        cut = next((f", cut at {p[3:]}" for p in parts if p.startswith("dis") and p[3:]), "")
+        header += [f"ImR (TVLG{mean}), l = {acceleration.rollout_length(variant, default_length)}{cut}{off}", "recovered"]
     return header
 
 

@@ -51,3 +51,6 @@ def test_rollout_length_suffix_and_the_tvlg_rows() -> None:
     rows = learned_models.tvlg_rows(["naf_imr_tvlg_tau_stop30", "naf_imr_tvlg_tau", "naf_imr_tvlg_tau_l1"])
     assert rows == ["naf_imr_tvlg_tau_l1", "naf_imr_tvlg_tau", "naf_imr_tvlg_tau_stop30"]
     assert learned_models.summary_header(["naf_imr_tvlg_tau_stop30"], 10)[3] == "ImR (TVLG), l = 10, off after 30 episodes"
+    # _mean and _dis<x> are named, so rows of the same length stay apart
+    header = learned_models.summary_header(["naf_imr_tvlg_mean_tau_l3", "naf_imr_tvlg_mean_tau_l3_dis1.2"], 10)
+    assert header[3::2] == ["ImR (TVLG, mean), l = 3", "ImR (TVLG, mean), l = 3, cut at 1.2"]
