@@ -104,6 +104,11 @@ EXPECTED_SETS: tuple[tuple[str, str, str], ...] = (
         "python benchmarks/acceleration.py --env sb3_naf/Canada2d-v0 --tag acceleration_canada2d",
     ),
     (
+        "acceleration_cheetah",
+        "the paper's Table 2 form on HalfCheetah-v5 (its Cheetah row, l = 5)",
+        "python benchmarks/acceleration.py --env HalfCheetah-v5 --tag acceleration_cheetah --rollout-length 5",
+    ),
+    (
         "learned_models",
         "Algorithm 2 with learned local models (TVLG, KL-iLQG, iLQG-x): speed-ups and timings",
         "python benchmarks/learned_models.py",
