@@ -197,3 +197,20 @@ def test_max_validation_error_pauses_rollouts_after_a_bad_refit() -> None:
         NAF("MlpPolicy", ENV, **small()).learn(
             10, callback=ImaginationRolloutCallback(SimulatorAsLearned(), max_validation_error=1.0)
         )
+
+
+def test_rollout_disagreement_is_none_for_a_model_without_the_measure() -> None:
+    """The simulator used as a model (benchmarks/model_error.py --model oracle) has no ``disagreement``."""
+    from sb3_naf.callbacks.imagination_guards import rollout_disagreement
+    from sb3_naf.dynamics.base import ImaginedRollouts
+
+    rollouts = ImaginedRollouts(
+        np.zeros((2, 3, 4)),
+        np.zeros((2, 3, 1)),
+        np.zeros((2, 3)),
+        np.zeros((2, 3, 4)),
+        np.zeros((2, 3), bool),
+        np.ones((2, 3), bool),
+    )
+    assert rollout_disagreement(rollouts, object(), np.zeros(2, dtype=int)) is None
+    assert rollout_disagreement(rollouts, SimulatorAsLearned(), np.zeros(2, dtype=int)) is None  # the base class's None

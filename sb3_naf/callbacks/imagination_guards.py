@@ -24,6 +24,9 @@ def rollout_disagreement(rollouts: ImaginedRollouts, dynamics: Any, time_steps: 
     :param time_steps: (m,) the starts' time steps
     :return: (m, l), NaN at invalid steps; None for a model that does not measure its disagreement
     """
+    measure = getattr(dynamics, "disagreement", None)
+    if not callable(measure):
+        return None  # a model without the measure (the simulator used as a model)
     valid = rollouts.valid
     m, length = valid.shape
     flat = rollouts.observations.reshape(m, length, -1)[valid]
@@ -33,7 +36,7 @@ def rollout_disagreement(rollouts: ImaginedRollouts, dynamics: Any, time_steps: 
     if callable(to_states):
         time = np.asarray(time_steps).reshape(m, 1) + np.arange(length)[None]
         flat = to_states(flat, time[valid])
-    values = dynamics.disagreement(flat, rollouts.actions[valid])
+    values = measure(flat, rollouts.actions[valid])
     if values is None:
         return None
     spread = np.full((m, length), np.nan)
