@@ -199,7 +199,8 @@ def test_save_and_load_restore_the_store_the_controller_and_the_fit(tmp_path) ->
     for name in ("x_hat", "u_hat", "k", "K", "cov", "action_low", "action_high"):
         np.testing.assert_array_equal(getattr(restored.lg_controller, name), getattr(callback.lg_controller, name))
     assert restored.lg_controller.clip and callback.lg_controller.clip  # it acts within the env's bounds
-    np.testing.assert_array_equal(restored.dynamics.F, callback.dynamics.F)
+    for name in ("F", "input_mean", "input_precision"):  # the input Gaussians: the cut of max_disagreement resumes too
+        np.testing.assert_array_equal(getattr(restored.dynamics, name), getattr(callback.dynamics, name))
     assert restored.kl.epsilon == callback.kl.epsilon and restored.n_fits == callback.n_fits
     # learning goes on from the restored state
     model.learn(40, callback=restored, reset_num_timesteps=False)
