@@ -26,7 +26,9 @@ Variants (``--variants``):
   refits every 5 real episodes on the last 10, one KL-iLQG step each; ImR from the TVLG model and / or iLQG-0.5
   episodes), run by ``benchmarks/learned_models.py``; ``_mean``: the TVLG mean prediction
   (``TVLGModel(imagination_noise=False)``), ``_dis<x>``: each rollout cut before its first step whose input distance
-  from the fit's data at its t exceeds x (``TVLGModel.disagreement``)
+  from the fit's data at its t exceeds x (``TVLGModel.disagreement``), ``_prior<N>``: the fit's prior with N
+  pseudo-samples (``TVLGModel(prior_strength=N)``), ``_cstarts``: rollouts only from the iLQG episodes' states
+  (``ImaginationRolloutCallback(controller_starts=..., agent_starts=False)``)
 
 Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env).
 Table 2's form: best evaluation return and the real episodes needed to come within 5% of that best value; also the
@@ -106,6 +108,11 @@ VARIANTS = (
     "naf_imr_tvlg_mean_tau_l3",
     "naf_imr_tvlg_mean_tau_l3_dis1.5",
     "naf_imr_tvlg_mean_tau_l3_dis1.2",
+    # Algorithm 2 with iLQG-0.5 on the TVLG fits, the stronger prior (n0 = 10: tvlg_fit's best), rollouts from the
+    # states of the iLQG episodes only (_cstarts: the paper's low-variance data, where the time-varying fit is valid)
+    "naf_ilqg0.5_prior10",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10_cstarts",
 )
 LABELS = {
     "naf": "NAF",
@@ -149,6 +156,11 @@ LABELS = {
     "per real step",
     "naf_imr_tvlg_mean_tau_l3_dis1.2": "NAF + ImR (TVLG mean, l = 3, rollouts cut at input distance 1.2), target rate "
     "per real step",
+    "naf_ilqg0.5_prior10": "NAF + iLQG-0.5 (TVLG, prior n0 = 10)",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10": "NAF + ImR + iLQG-0.5 (TVLG mean, prior n0 = 10, l = 3), target rate "
+    "per real step",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10_cstarts": "NAF + ImR + iLQG-0.5 (TVLG mean, prior n0 = 10, l = 3, "
+    "rollouts from the iLQG episodes' states only), target rate per real step",
 }
 
 
@@ -216,7 +228,12 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if dynamics == "tvlg" or ilqg_fraction > 0:
         # Algorithm 2 with learned local models: TVLG refits on the last 10 real episodes every 5, a KL-iLQG step per
         # refit and iLQG-x episodes (counted as real samples, like MPC's)
-        tvlg = TVLGModel.from_env(gym.make(env_id), imagination_noise="mean" not in variant.split("_"))
+        # _prior<N>: the prior's pseudo-samples n0 (TVLGModel's default: 1)
+        tvlg = TVLGModel.from_env(
+            gym.make(env_id),
+            imagination_noise="mean" not in variant.split("_"),
+            prior_strength=float(_numbered_part(variant, "prior") or 1),
+        )
         mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=10)
         callbacks.append(mpc)
     if fraction > 0:
@@ -244,6 +261,9 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
             # _dis<x>: each rollout ends before its first step where the model's disagreement exceeds x (the elites'
             # spread; the TVLG model's input distance)
             max_disagreement=next((float(p[3:]) for p in parts if p.startswith("dis") and p[3:]), None),
+            # _cstarts: rollouts start only from the states of the controller's (iLQG's / MPC's) episodes
+            controller_starts=mpc if "cstarts" in parts else None,
+            agent_starts="cstarts" not in parts,
         )
         callbacks.append(imagination)
     eval_env = make_eval_env(experiment, seed + 20_000)

@@ -1,6 +1,8 @@
 """Imagination rollouts (Algorithm 2): imagined data apart from real data, the true model's transitions equal to the
 env's, honest sample counts, and the same run from the same seed."""
 
+import itertools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -380,3 +382,72 @@ def test_paper_schedule_spreads_a_given_tau_over_each_real_steps_updates() -> No
     for bad in ({"tau": 0.0}, {"tau": 1.5}, {"updates_per_step": 0}, {"rollout_length": 0}):
         with pytest.raises(ValueError):
             paper_schedule(**bad)
+
+
+def test_rollouts_start_from_the_controller_episodes_only() -> None:
+    """``controller_starts`` + ``agent_starts=False``: every start is a state of an MPC episode (the private env's),
+    at its own step index, with the simulator record of that state: one true-model step from it under the
+    controller's action gives that episode's next observation in the buffer."""
+
+    class Fixed:
+        def reset(self) -> None:
+            pass
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.full(2, 0.3, dtype=np.float32), None
+
+    model, callback = naf_with_imagination("Reacher-v5", recent_episodes=2)
+    mpc = MPCEpisodeCallback(0.5, lambda env: Fixed())
+    callback = ImaginationRolloutCallback(
+        rollout_length=3, n_rollouts=4, rollout_freq=5, recent_episodes=2, controller_starts=mpc, agent_starts=False
+    )
+    model.learn(200, callback=CallbackList([mpc, callback]))
+    buffer = model.replay_buffer
+    n = buffer.size()
+    controller_rows = np.flatnonzero(np.all(np.abs(buffer.actions[:n, 0] - 0.3) < 1e-6, axis=1))
+    assert mpc.n_mpc_episodes == 4 and len(controller_rows) == 200  # Reacher's episodes: 50 steps
+    episodes = controller_rows.reshape(4, 50)
+    pool = [start for _, starts in callback._episodes for start in starts]
+    assert len(pool) == 2 * 50  # the last two controller episodes, nothing of the agent's
+    for start in pool:
+        # the state of step t of one of the controller episodes, and the action that led to it
+        assert start.is_reset == (start.time_step == 0)
+        matches = [e for e in episodes[2:] if np.array_equal(buffer.observations[e[start.time_step], 0], start.observation)]
+        assert len(matches) == 1
+        if start.time_step > 0:
+            np.testing.assert_array_equal(start.previous_action, np.full(2, 0.3, dtype=np.float32))
+    # each start's record is the state the next step started from (the next start's previous record)
+    for before, after in itertools.pairwise(pool):
+        if after.time_step == before.time_step + 1:
+            np.testing.assert_array_equal(after.previous_record, before.record)
+    # the records are those states: the true model steps each one as the env did
+    picked = [pool[i] for i in (0, 1, 17, 49, 50, 83)]
+    starts = ImaginationStarts(
+        np.stack([s.observation for s in picked]),
+        np.array([s.time_step for s in picked]),
+        np.stack([s.record for s in picked]),
+        np.stack([s.record if s.previous_record is None else s.previous_record for s in picked]),
+        np.stack([np.zeros(2, np.float32) if s.previous_action is None else s.previous_action for s in picked]),
+        np.array([s.is_reset for s in picked]),
+    )
+    rollouts = callback.dynamics.imagine(starts, lambda obs, idx: np.full((len(idx), 2), 0.3, np.float32), 1)
+    for i, s in enumerate(picked):
+        rows = [e[s.time_step] for e in episodes[2:]]
+        row = next(r for r in rows if np.array_equal(buffer.observations[r, 0], s.observation))
+        np.testing.assert_allclose(rollouts.next_observations[i, 0], buffer.next_observations[row, 0], rtol=0, atol=1e-6)
+    # every imagined rollout starts at one of them
+    firsts = buffer.imagined_observations[: buffer.imagined_size()].reshape(-1, 3, buffer.observations.shape[-1])[:, 0]
+    controller_obs = buffer.observations[controller_rows, 0]
+    assert np.abs(firsts[:, None] - controller_obs[None]).max(axis=2).min(axis=1).max() < 1e-5
+
+
+def test_controller_starts_arguments() -> None:
+    with pytest.raises(ValueError, match="agent_starts=False needs controller_starts"):
+        ImaginationRolloutCallback(agent_starts=False)
+    with pytest.raises(TypeError, match="MPCEpisodeCallback"):
+        ImaginationRolloutCallback(controller_starts=object())  # type: ignore[arg-type]
+    model, _ = naf_with_imagination("Reacher-v5")
+    mpc = MPCEpisodeCallback(1.0)
+    callback = ImaginationRolloutCallback(controller_starts=mpc, agent_starts=False)
+    with pytest.raises(ValueError, match="mpc_fraction < 1"):
+        model.learn(10, callback=CallbackList([mpc, callback]))

@@ -26,10 +26,12 @@ from sb3_naf.callbacks.imagination_checks import (
     check_env,
     check_guard_arguments,
     check_schedule,
+    check_start_sources,
 )
 from sb3_naf.callbacks.imagination_diagnostics import record_model_errors, record_targets, true_simulator
 from sb3_naf.callbacks.imagination_guards import cut_by_disagreement, rollouts_paused, validation_error
 from sb3_naf.callbacks.imagination_policy import behaviour_policy, rollout_noise
+from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback
 from sb3_naf.common.buffers import ImaginationReplayBuffer, bind_schedule
 from sb3_naf.common.schedule import ImaginationSchedule
 from sb3_naf.common.utils import derive_seed, in_process_envs
@@ -104,6 +106,12 @@ class ImaginationRolloutCallback(BaseCallback):
         defaults (l = m = k = 10) write l imagined transitions per vectorised step, what Algorithm 2's I * l imagined
         updates per ``train()`` call consume (``train_freq=1``), whatever ``n_envs``
     :param recent_episodes: N, the start states come from the last N real episodes (plus those in progress)
+    :param controller_starts: an :class:`~sb3_naf.callbacks.MPCEpisodeCallback` (or ``LearnedILQGCallback``) with
+        x < 1 whose controller episodes (run on its private env) are recorded as real episodes too, so rollouts also
+        start from their states (the paper's low-variance iLQG data, where a time-varying linear model is valid).
+        Pass the same object in the ``learn`` callback list. None: the algorithm's own episodes only
+    :param agent_starts: whether the algorithm's own episodes give start states; ``False`` with
+        ``controller_starts``: rollouts start only from the controller's episodes
     :param stop_after_episodes: imagination off after this many real episodes (the paper switched it off after 130
         episodes on gripper, where it made learning diverge): no more rollouts, every minibatch real again, and
         I updates per ``train()`` call at the algorithm's own ``tau`` (``ImaginationSchedule.switch_off``, saved with
@@ -143,6 +151,8 @@ class ImaginationRolloutCallback(BaseCallback):
         n_rollouts: Schedule = 10,
         rollout_freq: Schedule = 10,
         recent_episodes: int = 5,
+        controller_starts: MPCEpisodeCallback | None = None,
+        agent_starts: bool = True,
         stop_after_episodes: int | None = None,
         model_train_freq: int = 1000,
         model_train_kwargs: dict[str, Any] | None = None,
@@ -164,6 +174,13 @@ class ImaginationRolloutCallback(BaseCallback):
         self.n_rollouts = n_rollouts
         self.rollout_freq = rollout_freq
         self.recent_episodes = int(recent_episodes)
+        check_start_sources(controller_starts, agent_starts)
+        self.controller_starts = controller_starts
+        self.agent_starts = bool(agent_starts)
+        #: the controller episode being recorded (its id, step index and last simulator record), between its steps
+        self._controller_episode: int | None = None
+        self._controller_time = 0
+        self._controller_record: np.ndarray | None = None
         self.stop_after_episodes = stop_after_episodes
         self.model_train_freq = int(model_train_freq)
         self.model_train_kwargs = dict(model_train_kwargs or {})
@@ -250,6 +267,13 @@ class ImaginationRolloutCallback(BaseCallback):
             self._truth, truth_envs = true_simulator(env, self.model_error_freq)
             if truth_envs is not None:
                 self._envs = truth_envs
+        if self.controller_starts is not None:
+            if self.controller_starts.mpc_only:
+                raise ValueError(
+                    "controller_starts needs an MPC callback with mpc_fraction < 1: MPC-1's episodes run on the training "
+                    "envs, whose steps are recorded as the algorithm's (agent_starts=True)"
+                )
+            self.controller_starts.add_step_listener(self._record_controller_step)
         if not self._seeded:  # once: a second learn() goes on with the streams (and a restored callback with its own)
             self._seeded = True
             self.rng = np.random.default_rng(derive_seed(self.base_seed, _SEED_STARTS))
@@ -300,7 +324,10 @@ class ImaginationRolloutCallback(BaseCallback):
     # ----------------------------------------------------------------------------------------------------------------
     # Recording the real episodes (B_old)
     def _add_start(self, env_idx: int, start: _Start) -> None:
-        episode_id = self._episode_ids[env_idx]
+        if self.agent_starts:
+            self._add_to_episode(self._episode_ids[env_idx], start)
+
+    def _add_to_episode(self, episode_id: int, start: _Start) -> None:
         for eid, starts in reversed(self._episodes):
             if eid == episode_id:
                 starts.append(start)
@@ -326,10 +353,35 @@ class ImaginationRolloutCallback(BaseCallback):
                 if previous is not None or record is None:
                     start = _Start(np.array(new_obs[i]), int(self._time_steps[i]), record, previous, actions[i], False)
                     self._add_start(i, start)
-        # keep the last N finished episodes and those in progress
-        keep = self.recent_episodes + len(dones)
-        while len(self._episodes) > keep:
-            self._episodes.popleft()
+        self._trim_episodes()
+
+    def _trim_episodes(self) -> None:
+        """Keep the last N finished episodes that gave starts, and those in progress."""
+        in_progress = set(self._episode_ids)
+        if self._controller_episode is not None:
+            in_progress.add(self._controller_episode)
+        finished = [eid for eid, starts in self._episodes if eid not in in_progress and starts]
+        kept = set(finished[len(finished) - self.recent_episodes :]) | in_progress
+        if len(kept) < len(self._episodes):
+            self._episodes = deque((eid, starts) for eid, starts in self._episodes if eid in kept)
+
+    def _record_controller_step(self, env: Any, obs: Any, action: np.ndarray | None, first: bool, done: bool) -> None:
+        """One step of a controller episode of ``controller_starts`` (its private env), recorded as a real episode's."""
+        record = self._recorder.record_state(env) if self._recorder is not None else None
+        observation = np.array(obs).reshape(-1)
+        if first:
+            self._controller_episode, self._controller_time = self._new_episode(), 0
+            self._add_to_episode(self._controller_episode, _Start(observation, 0, record, None, None, True))
+        elif self._controller_episode is not None:
+            self._controller_time += 1
+            if not done:  # the last observation of an episode is no start (nothing follows it)
+                previous = self._controller_record
+                start = _Start(observation, self._controller_time, record, previous, np.array(action), False)
+                self._add_to_episode(self._controller_episode, start)
+        self._controller_record = record
+        if done:  # (n_real_episodes, and stop_after_episodes, count the algorithm's episodes)
+            self._controller_episode = None
+            self._trim_episodes()
 
     # ----------------------------------------------------------------------------------------------------------------
     # Rollouts

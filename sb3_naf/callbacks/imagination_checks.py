@@ -57,6 +57,16 @@ def check_guard_arguments(max_disagreement: float | None, max_validation_error: 
         raise ValueError(f"validation_size must be >= 1, got {validation_size}")
 
 
+def check_start_sources(controller_starts: Any, agent_starts: bool) -> None:
+    """Raises for start sources that give no start, or a ``controller_starts`` that runs no controller episodes."""
+    if controller_starts is not None and not callable(getattr(controller_starts, "add_step_listener", None)):
+        raise TypeError(
+            f"controller_starts must be an MPCEpisodeCallback (or LearnedILQGCallback), got {type(controller_starts).__name__}"
+        )
+    if not agent_starts and controller_starts is None:
+        raise ValueError("agent_starts=False needs controller_starts: rollouts would have no start state")
+
+
 def check_algorithm(model: BaseAlgorithm) -> None:
     """Refuses an algorithm the callback cannot write imagined rows for: not off-policy, no
     :class:`~sb3_naf.common.buffers.ImaginationReplayBuffer`, or n-step returns."""

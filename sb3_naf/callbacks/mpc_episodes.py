@@ -23,6 +23,8 @@ from sb3_naf.common.env_util import EnvFactory, rebuild_env
 from sb3_naf.common.utils import derive_seed, in_process_envs
 
 ControllerFactory = Callable[[gym.Env], Any]
+#: (env, observation, env-unit action or None after the reset, first step of the episode, episode ended) -> None
+StepListener = Callable[[gym.Env, Any, "np.ndarray | None", bool, bool], None]
 
 # Keys of the streams derived from the callback's seed (sb3_naf.common.utils.derive_seed).
 _SEED_PRIVATE_ENV, _SEED_CONTROLLER_NOISE = 1, 2
@@ -233,6 +235,20 @@ class MPCEpisodeCallback(BaseCallback):
         self._running_returns: np.ndarray | None = None
         #: the algorithm's episodes that owe no controller episode (subclasses whose controller is not ready at once)
         self._agent_offset = 0
+        #: functions called at each step of an x < 1 controller episode (:meth:`add_step_listener`); not saved
+        self._step_listeners: list[StepListener] = []
+
+    def add_step_listener(self, listener: StepListener) -> None:
+        """
+        Call ``listener(env, obs, action, first, done)`` at each step of every x < 1 controller episode: once after the
+        reset (``first=True``, ``action=None``), then after each step with the env-unit action taken, the next
+        observation and whether the episode ended there. ``env`` is the private env, in the state the observation
+        was taken in (so a listener can record its simulator state). Adding a listener twice keeps one.
+        (ImaginationRolloutCallback's ``controller_starts`` uses it; x = 1 episodes run on the training envs and are
+        seen by every callback's ``_on_step``.)
+        """
+        if listener not in self._step_listeners:
+            self._step_listeners.append(listener)
 
     @property
     def mpc_only(self) -> bool:
@@ -405,6 +421,8 @@ class MPCEpisodeCallback(BaseCallback):
         else:
             obs, _ = env.reset()
         self.controller.reset()
+        for listener in self._step_listeners:
+            listener(env, obs, None, True, False)
         total, done = 0.0, False
         while not done:
             # Behaviour, not evaluation: a controller with exploration noise (MPCController's noise_scale) uses it.
@@ -424,6 +442,8 @@ class MPCEpisodeCallback(BaseCallback):
                 [{"TimeLimit.truncated": bool(truncated and not terminated)}],
             )
             self._controller_transition(obs, action, float(reward), next_obs, bool(terminated))
+            for listener in self._step_listeners:
+                listener(env, next_obs, action, False, done)
             obs = next_obs
             total += float(reward)
             self.n_mpc_timesteps += 1
