@@ -346,19 +346,25 @@ def imagination_speed(env_id: str, n_starts: int, length: int, repeats: int) -> 
 
         return policy
 
-    model.imagine(starts, policy_for(), length)  # warm-up (private env, MjDatas)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        rollouts = model.imagine(starts, policy_for(), length)
-    imagined_s = (time.perf_counter() - t0) / repeats
-    n_transitions = int(rollouts.valid.sum())
     full = model._full_states(np.array(records))
     controls = np.repeat(np.transpose(table, (1, 0, 2)).astype(np.float64), model.frame_skip, axis=1)
     data = mujoco.MjData(model.model)
-    t0 = time.perf_counter()
+    rollouts = model.imagine(starts, policy_for(), length)  # warm-up of both (private env, MjDatas)
+    mj_rollout.rollout(model.model, data, full, controls)
+    n_transitions = int(rollouts.valid.sum())
+    # interleaved: each repeat times both paths back to back, and the ratio is the median over repeats, so a change of
+    # the machine's load between the two does not move it (sequential timing on a shared machine: 0.33 to 1.15 on
+    # HalfCheetah-v5 for the same code)
+    imagined, raw = [], []
     for _ in range(repeats):
+        t0 = time.perf_counter()
+        model.imagine(starts, policy_for(), length)
+        imagined.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
         mj_rollout.rollout(model.model, data, full, controls)
-    raw_s = (time.perf_counter() - t0) / repeats
+        raw.append(time.perf_counter() - t0)
+    imagined_s, raw_s = float(np.median(imagined)), float(np.median(raw))
+    ratio = float(np.median([(n_transitions / i) / (m * length / r) for i, r in zip(imagined, raw, strict=True)]))
     from sb3_naf.dynamics.env_steps import exact_step_function
 
     if hasattr(env.unwrapped, "observation_from_state"):
@@ -374,7 +380,8 @@ def imagination_speed(env_id: str, n_starts: int, length: int, repeats: int) -> 
         "length": length,
         "imagined_per_s": n_transitions / imagined_s,
         "raw_rollout_per_s": m * length / raw_s,
-        "ratio": (n_transitions / imagined_s) / (m * length / raw_s),
+        "ratio": ratio,
+        "repeats": repeats,
     }
 
 
@@ -545,7 +552,10 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         )
         file.write(markdown_table(header, table) + "\n\n")
         if speed_rows:
-            file.write("Imagination speed with the true model (one thread, same starts and actions):\n\n")
+            file.write(
+                "Imagination speed with the true model (one thread, same starts and actions; the two paths timed back "
+                f"to back {speed[0].get('repeats', 3)} times, the rates and the ratio medians over those pairs):\n\n"
+            )
             file.write(markdown_table(speed_header, speed_rows) + "\n")
         if args.note:
             file.write(f"\n{args.note}\n")
@@ -599,7 +609,7 @@ def main() -> None:
         jobs.sort(key=lambda job: ("imr" not in job[1], "mpc" not in job[1]))  # the slowest first
         paths = [run_path(run_dir, env_id, variant, seed) for env_id, variant, seed, _ in jobs]
         run_grid("acceleration", "run_one", [(*job, args) for job in jobs], paths, args.jobs, args.ray_address)
-    speed = [imagination_speed(env_id, 100, args.rollout_length, 3) for env_id in args.speed_envs]
+    speed = [imagination_speed(env_id, 100, args.rollout_length, 21) for env_id in args.speed_envs]
     aggregate(args, run_dir, speed)
 
 

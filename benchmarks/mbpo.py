@@ -2,12 +2,14 @@
 MBPO's recipe (:func:`sb3_naf.callbacks.recipes.mbpo`) against plain SAC on a Gymnasium MuJoCo task MBPO reported,
 side by side, every real step counted: the public anchor of model-based acceleration with a learned model.
 
-Both runs start learning after the same ``--learning-starts`` random steps (MBPO's code: 5000 initial exploration
-steps; less here to fit the machine, the same for both), with the same ``--net-arch`` (default 64 x 64 against SB3's
-and MBPO's 256 x 256: MBPO's 20 updates per step on 256 x 256 take about 1 s per real step on a 2-core machine).
-SAC: SB3's defaults otherwise (one update per env step). MBPO: the
-recipe's defaults (ensemble 7/5 of 4 x 200, refit every 250 steps, 400 rollouts per env step, ``real_ratio`` 0.05,
-20 updates per env step), rollout length ``--rollout-length`` (MBPO's InvertedPendulum: 1; Hopper: its schedule).
+Both runs start learning after the same random steps (MBPO's config for the task: 500 on InvertedPendulum, 5000 on
+Hopper; ``--learning-starts`` overrides), with the same ``--net-arch`` (default 64 x 64 against SB3's and MBPO's
+256 x 256: MBPO's 20 updates per step on 256 x 256 take about 1 s per real step on a 2-core machine). SAC: SB3's
+defaults otherwise (one update per env step, target entropy -dim(A)). MBPO: the recipe (ensemble 7/5 of 4 x 200,
+refit every 250 steps, 400 rollouts per env step, ``real_ratio`` 0.05) with MBPO's own config of the task
+(``mbpo_task_kwargs``: InvertedPendulum: rollout length 1, 10 updates per env step, target entropy -0.05, an
+imagined store of one 250-step epoch; Hopper: its rollout-length schedule, 20 updates); ``--rollout-length`` and
+``--updates`` override.
 
 Writes ``results/<tag>.{md,csv,json,png}`` and one CSV per run under ``results/<tag>_runs/`` (resumable).
 
@@ -36,6 +38,35 @@ VARIANTS = ("sac", "sac_mbpo")
 LABELS = {"sac": "SAC", "sac_mbpo": "SAC + MBPO recipe (ensemble imagination)"}
 
 
+def recipe_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """
+    MBPO's settings for ``args.env`` (``mbpo_task_kwargs``: its per-task config), with the command line's
+    ``--learning-starts``, ``--rollout-length`` and ``--updates`` where given; ``learning_starts`` is both runs'.
+    """
+    from sb3_naf.callbacks.recipes import mbpo_task_kwargs
+
+    task = mbpo_task_kwargs(args.env)
+    task.setdefault("learning_starts", 5000)  # the recipe's default (MBPO's Hopper)
+    for key, value in (
+        ("learning_starts", args.learning_starts),
+        ("rollout_length", args.rollout_length),
+        ("gradient_steps", args.updates),
+    ):
+        if value is not None:
+            task[key] = value
+    return task
+
+
+def describe(task: dict[str, Any]) -> str:
+    """:return: the recipe's settings in words (a schedule of the rollout length as its lengths at 0 and 1e6 steps)"""
+    parts = []
+    for key, value in task.items():
+        if callable(value):
+            value = f"schedule {value(0)} .. {value(10**6)}"
+        parts.append(f"{key} {value}")
+    return ", ".join(parts)
+
+
 def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path: str) -> str:
     """One run: evaluated every ``args.eval_every`` real steps until ``args.samples``; rows to ``path``."""
     import gymnasium as gym
@@ -50,11 +81,12 @@ def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path
     if os.path.exists(path):
         return path  # resume: finished earlier
     imagination = None
-    kwargs: dict[str, Any] = {"learning_starts": args.learning_starts, "seed": seed}
+    task = recipe_settings(args)
+    kwargs: dict[str, Any] = {"learning_starts": task.pop("learning_starts"), "seed": seed}
     if args.net_arch:
         kwargs["policy_kwargs"] = {"net_arch": list(args.net_arch)}
     if variant == "sac_mbpo":
-        model, imagination = mbpo(env_id, rollout_length=args.rollout_length, **kwargs)
+        model, imagination = mbpo(env_id, **task, **kwargs)
     else:
         model = SAC("MlpPolicy", env_id, **kwargs)
     eval_env = Monitor(gym.make(env_id))
@@ -176,11 +208,14 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         writer.writerows(table)
     with open(out + ".md", "w") as file:
         file.write(f"# MBPO's recipe against SAC on {args.env}\n\n{meta_markdown(meta)}\n\n")
+        task = recipe_settings(args)
+        starts = task.pop("learning_starts")
+        described = describe(task) or "no task config of MBPO's"
         file.write(
-            f"{args.samples} real steps per run, {args.learning_starts} random steps first (both), SAC's networks "
-            f"{args.net_arch or 'SB3 default'} (both), the greedy policy "
-            f"evaluated every {args.eval_every} steps on {args.eval_episodes} episodes. MBPO: rollout length "
-            f"{args.rollout_length}, the recipe's other defaults. 'SAC's threshold': within 5% of SAC's mean best "
+            f"{args.samples} real steps per run, {starts} random steps first (both), SAC's networks "
+            f"{args.net_arch or 'SB3 default'} (both; SAC otherwise SB3's defaults), the greedy policy "
+            f"evaluated every {args.eval_every} steps on {args.eval_episodes} episodes. MBPO: {described}, the "
+            f"recipe's other defaults. 'SAC's threshold': within 5% of SAC's mean best "
             f"({threshold:.1f}); 'steps / SAC's': the median real steps to it over SAC's (all seeds must reach it). "
             f"Wall time: {args.jobs} runs shared the 2 cores.\n\n"
         )
@@ -196,8 +231,11 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--samples", type=int, default=6000)
-    parser.add_argument("--learning-starts", type=int, default=1000)
-    parser.add_argument("--rollout-length", type=int, default=1, help="MBPO's InvertedPendulum: 1")
+    parser.add_argument(
+        "--learning-starts", type=int, default=None, help="random steps first, both runs [default: MBPO's for the task]"
+    )
+    parser.add_argument("--rollout-length", type=int, default=None, help="[default: MBPO's for the task]")
+    parser.add_argument("--updates", type=int, default=None, help="MBPO's updates per env step [default: MBPO's for the task]")
     parser.add_argument(
         "--net-arch", type=int, nargs="*", default=[64, 64], help="SAC's hidden layers, both runs [SB3 and MBPO: 256 256]"
     )

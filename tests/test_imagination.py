@@ -80,6 +80,23 @@ def test_imagined_transitions_equal_the_real_ones(env_id: str) -> None:
         np.testing.assert_array_equal(rollouts.terminated[i], terminated[s : s + length])
 
 
+def test_half_cheetah_imagination_from_recorded_states_alone_is_bit_exact() -> None:
+    """HalfCheetah-v5's starts are its recorded integration states alone (no replay of the step before): replaying
+    the real actions gives the real observations and rewards bit for bit, from a reset and from mid-episode starts."""
+    env = gym.make("HalfCheetah-v5")
+    model = MujocoModel(env, require_reward=False)
+    obs, records, actions, rewards, _ = real_trajectory(env, model, 40, seed=5)
+    starts, length = [0, 1, 9, 30], 10
+    prev = [max(s - 1, 0) for s in starts]
+    for _ in range(2):  # the second call reuses the model's MjDatas
+        resets = np.array([s == 0 for s in starts])
+        points = ImaginationStarts(obs[starts], np.array(starts), records[starts], records[prev], actions[prev], resets)
+        rollouts = model.imagine(points, replay_policy(actions, starts), length)
+        for i, s in enumerate(starts):
+            np.testing.assert_array_equal(rollouts.next_observations[i], obs[s + 1 : s + 1 + length])
+            np.testing.assert_array_equal(rollouts.rewards[i], rewards[s : s + length])
+
+
 @pytest.mark.parametrize("env_id", ["Reacher-v5", "HalfCheetah-v5"])
 @pytest.mark.parametrize("action_dtype", [np.float32, np.float64])
 def test_replica_steps_as_the_env_does(env_id: str, action_dtype: type) -> None:

@@ -4,7 +4,7 @@ import pytest
 from stable_baselines3 import SAC
 
 from sb3_naf import NAF
-from sb3_naf.callbacks import mbpo, mbpo_rollout_length
+from sb3_naf.callbacks import mbpo, mbpo_rollout_length, mbpo_task_kwargs
 from sb3_naf.dynamics import EnsembleModel
 
 
@@ -64,3 +64,16 @@ def test_fit_and_rollout_seconds_survive_save_and_load(tmp_path) -> None:
     fresh.load(str(tmp_path / "imagination"))
     assert fresh.fit_seconds == callback.fit_seconds > 0
     assert fresh.rollout_seconds == callback.rollout_seconds > 0
+
+
+def test_mbpo_task_settings_are_mbpos_per_task_configs() -> None:
+    """MBPO's examples/config/inverted_pendulum.py: 10 updates per step, target entropy -0.05, 500 initial steps,
+    rollouts of 1 step, an imagined store of one 250-step epoch of 400 rollouts per step."""
+    kwargs = mbpo_task_kwargs("InvertedPendulum-v5")
+    model, callback = mbpo("InvertedPendulum-v5", seed=0, **kwargs)
+    assert isinstance(model, SAC) and model.gradient_steps == 10 and model.learning_starts == 500
+    assert model.target_entropy == -0.05 and callback.rollout_length == 1
+    assert model.replay_buffer.imagined_buffer_size == 250 * 400
+    hopper = mbpo_task_kwargs("Hopper-v5")
+    assert hopper["gradient_steps"] == 20 and [hopper["rollout_length"](t) for t in (0, 60_000, 10**6)] == [1, 8, 15]
+    assert mbpo_task_kwargs("Walker2d-v5") == {}

@@ -4,9 +4,10 @@ data."""
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
 from sb3_naf.callbacks.learned_models import LearnedILQGCallback, TimeIndexedController
 from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback, default_mpc_factory
-from sb3_naf.callbacks.recipes import mbpo, mbpo_rollout_length
+from sb3_naf.callbacks.recipes import MBPO_TASKS, mbpo, mbpo_rollout_length, mbpo_task_kwargs
 
 __all__ = [
+    "MBPO_TASKS",
     "ImaginationRolloutCallback",
     "LearnedILQGCallback",
     "MPCEpisodeCallback",
@@ -14,4 +15,5 @@ __all__ = [
     "default_mpc_factory",
     "mbpo",
     "mbpo_rollout_length",
+    "mbpo_task_kwargs",
 ]

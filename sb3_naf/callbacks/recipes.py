@@ -44,6 +44,38 @@ def mbpo_rollout_length(
     return length
 
 
+#: MBPO's per-task settings (its examples/config/<task>.py), in :func:`mbpo`'s and SAC's argument names: the Gymnasium
+#: task name (the env id without its version) -> keyword arguments. ``rollout_schedule`` [a, b, x, y] is given as
+#: ``rollout_length``; ``n_initial_exploration_steps`` as ``learning_starts``; ``n_train_repeat`` as ``gradient_steps``.
+MBPO_TASKS: dict[str, dict[str, Any]] = {
+    # examples/config/inverted_pendulum.py: 80 epochs of 250 steps, rollout_schedule [1, 15, 1, 1], 10 updates per step
+    "InvertedPendulum": {
+        "rollout_length": 1,
+        "gradient_steps": 10,
+        "epoch_length": 250,
+        "learning_starts": 500,
+        "target_entropy": -0.05,
+    },
+    # examples/config/hopper.py: 125 epochs of 1000 steps, rollout_schedule [20, 100, 1, 15], 20 updates per step
+    "Hopper": {
+        "rollout_length": mbpo_rollout_length(20, 100, 1, 15),
+        "gradient_steps": 20,
+        "epoch_length": 1000,
+        "learning_starts": 5000,
+        "target_entropy": -1.0,
+    },
+}
+
+
+def mbpo_task_kwargs(env_id: str) -> dict[str, Any]:
+    """
+    :param env_id: a Gymnasium id (``"InvertedPendulum-v5"``, ``"Hopper-v5"``)
+    :return: MBPO's settings for the task (:data:`MBPO_TASKS`), to pass to :func:`mbpo`: ``mbpo(env_id,
+        **mbpo_task_kwargs(env_id))``; ``{}`` for a task MBPO did not configure (the recipe's Hopper defaults)
+    """
+    return dict(MBPO_TASKS.get(env_id.split("/")[-1].split("-")[0], {}))
+
+
 def mbpo(
     env: gym.Env | VecEnv | str,
     algorithm: type[OffPolicyAlgorithm] = SAC,
@@ -53,6 +85,7 @@ def mbpo(
     gradient_steps: int = 20,
     model_train_freq: int = 250,
     retain_epochs: int = 1,
+    epoch_length: int = 1000,
     learning_starts: int = 5000,
     ensemble_kwargs: dict[str, Any] | None = None,
     seed: int | None = None,
@@ -76,6 +109,8 @@ def mbpo(
     :param gradient_steps: policy updates per env step [MBPO: 20 for Hopper]
     :param model_train_freq: env steps between ensemble refits [MBPO: 250]
     :param retain_epochs: epochs of rollouts the imagined store keeps [MBPO: 1 for Hopper]
+    :param epoch_length: env steps per epoch, the unit of ``retain_epochs`` (the imagined store holds
+        ``retain_epochs * epoch_length * n_rollouts * l`` rows) [MBPO: 1000; InvertedPendulum: 250]
     :param learning_starts: random steps before learning and imagination [MBPO: 5000 initial exploration steps]
     :param ensemble_kwargs: more :class:`~sb3_naf.dynamics.EnsembleModel` arguments (defaults: MBPO's)
     :param seed: the algorithm's seed (the callback and an unseeded ensemble derive theirs from it)
@@ -89,7 +124,7 @@ def mbpo(
         env,
         learning_starts=learning_starts,
         seed=seed,
-        **mbpo_schedule(real_ratio, gradient_steps, imagined_buffer_size=retain_epochs * 1000 * n_rollouts * longest),
+        **mbpo_schedule(real_ratio, gradient_steps, imagined_buffer_size=retain_epochs * epoch_length * n_rollouts * longest),
         **algorithm_kwargs,
     )
     train_env = model.get_env()

@@ -100,3 +100,15 @@ def exact_step_function(env: MujocoEnv) -> EnvStepFn | None:
     }
     factory = replicas.get(type(env))
     return factory(env) if factory is not None else None
+
+
+def replica_reads_state_only(env: MujocoEnv) -> bool:
+    """
+    :param env: an unwrapped Gymnasium MuJoCo env with a replica (:func:`exact_step_function`)
+    :return: whether its replica reads nothing of an MjData but the integration state (``mjSTATE_INTEGRATION``:
+        qpos, qvel, act, warm start, ...) before its ``mj_step``: then a start is that recorded state alone, with no
+        replay of the step before it (HalfCheetah-v5: only ``qpos[0]``; Reacher-v5 replays it, see the module's note)
+    """
+    from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+
+    return type(env) is HalfCheetahEnv

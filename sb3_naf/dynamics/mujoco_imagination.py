@@ -15,7 +15,7 @@ import numpy as np
 
 from sb3_naf.common.env_util import STEP_DIRECTIONS, WrapperChain
 from sb3_naf.dynamics.base import ImaginationStarts, ImaginedRollouts, RolloutPolicy, StepResult, closed_loop_rollouts
-from sb3_naf.dynamics.env_steps import EnvStepFn, exact_step_function
+from sb3_naf.dynamics.env_steps import EnvStepFn, exact_step_function, replica_reads_state_only
 
 if TYPE_CHECKING:
     from sb3_naf.dynamics.mujoco_model import MujocoModel
@@ -134,7 +134,13 @@ def imagine_exact(
         return next_obs, rewards, terminated
 
     try:
-        _restore_conditions(self, starts, obs, is_reset, datas, simulate)
+        if replica is not None and replica_reads_state_only(private):
+            # the recorded states are all the replica reads: no replay of the step before each start (a sixth of the
+            # MuJoCo steps of rollouts of l = 5 on HalfCheetah-v5; tests/test_imagination.py checks it bit for bit)
+            for i, record in enumerate(np.asarray(starts.records)):
+                mujoco.mj_setState(self.model, datas[i], record, RECORD_SPEC)
+        else:
+            _restore_conditions(self, starts, obs, is_reset, datas, simulate)
 
         def step(states: np.ndarray, idx: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, StepResult]:
             # each rollout's MjData carries its simulator state (states here are unused placeholders)
