@@ -141,9 +141,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             raise ValueError("--model oracle exists for Reacher-v5 only")
         dynamics, kwargs = reacher_oracle(), {"model_train_freq": args.model_train_freq}
     else:
-        dynamics = TVLGModel.from_env(gym.make(args.env))
-        callbacks.append(LearnedILQGCallback(dynamics, ilqg_fraction=0.0, refit_every=5, store_episodes=10))
-        kwargs = {}
+        dynamics = TVLGModel.from_env(
+            gym.make(args.env), imagination_noise=not args.mean_prediction, prior_strength=args.prior_strength
+        )
+        learned = LearnedILQGCallback(dynamics, ilqg_fraction=args.ilqg_fraction, refit_every=5, store_episodes=10)
+        callbacks.append(learned)
+        # --controller-starts: rollouts only from the iLQG episodes' states (acceleration.py's _cstarts)
+        kwargs = {"controller_starts": learned, "agent_starts": False} if args.controller_starts else {}
     length = args.rollout_length
     imagination = ImaginationRolloutCallback(
         dynamics,
@@ -177,7 +181,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f"{args.env} {args.model} seed {args.seed} @ {n_samples}: return {mean:.2f}, mu at bounds {saturation:.2f}{error}"
         )
 
-    callbacks.append(budget_evaluation(lambda algo: algo.num_timesteps, args.samples, args.eval_every, record))
+    # every real step counted: the iLQG episodes' too
+    learned_ilqg = next((c for c in callbacks if isinstance(c, LearnedILQGCallback)), None)
+    real = (lambda algo: learned_ilqg.total_timesteps) if learned_ilqg is not None else (lambda algo: algo.num_timesteps)
+    callbacks.append(budget_evaluation(real, args.samples, args.eval_every, record))
     model.learn(args.samples, callback=callbacks)
     return {
         "evaluations": evaluations,
@@ -270,7 +277,12 @@ def main() -> None:
     parser.add_argument("--rollout-length", type=int, default=10)
     parser.add_argument("--spread-tau", action="store_true", help="paper_schedule(tau=0.005): the tau / (1 + l) rows")
     parser.add_argument("--known-reward", action="store_true", help="ensemble: the env's reward of predicted steps")
-    parser.add_argument("--mean-prediction", action="store_true", help="ensemble: the elites' mean, not a sample")
+    parser.add_argument(
+        "--mean-prediction", action="store_true", help="the ensemble's elites' mean, TVLG's mean (no imagined noise)"
+    )
+    parser.add_argument("--ilqg-fraction", type=float, default=0.0, help="TVLG: the iLQG-x episodes' fraction x")
+    parser.add_argument("--prior-strength", type=float, default=1.0, help="TVLG: the prior's pseudo-samples n0")
+    parser.add_argument("--controller-starts", action="store_true", help="TVLG: rollouts from the iLQG episodes only")
     parser.add_argument("--model-train-freq", type=int, default=1000, help="ensemble refits (acceleration.py: 1000)")
     parser.add_argument("--model-error-freq", type=int, default=1)
     parser.add_argument("--target-freq", type=int, default=250)
