@@ -274,7 +274,8 @@ def test_the_tvlg_model_of_a_domain_gets_its_exact_observation_reward(env_id: st
     model.save(tmp_path / "tvlg.npz")
     loaded = TVLGModel.load(tmp_path / "tvlg.npz")
     np.testing.assert_array_equal(loaded.reward_fn(x, u, x_next), model.reward_fn(x, u, x_next))
-    assert TVLGModel.from_env(gym.make("sb3_naf/Peg-v0")).reward_fn is None  # Peg's alignment term: a reward fit
+    assert TVLGModel.from_env(gym.make("sb3_naf/Peg-v0")).reward_fn is not None  # the state its observation encodes
+    assert TVLGModel.from_env(gym.make("HalfCheetah-v5")).reward_fn is None  # no x position in it: a reward fit
 
 
 def test_same_seed_same_replay_buffer_with_ilqg_episodes() -> None:

@@ -136,8 +136,9 @@ def observation_reward_fn(env_id: str, env_kwargs: dict | None = None) -> Observ
     observation determines it exactly (learned observation models, :class:`~sb3_naf.dynamics.TVLGModel`, then
     need no reward fit): Gymnasium's ``Reacher-v5`` (its next observation holds fingertip - target),
     ``sb3_naf/CartpoleSwingup-v0`` (the next observation holds the cart position and the pole's
-    cos) and ``sb3_naf/Reacher3-v0`` / ``sb3_naf/Reacher3FixedTarget-v0`` (it holds fingertip - target). The cost
-    weights are read from an env made with ``env_kwargs``. Others (Peg's alignment and success terms, Gymnasium's
+    cos), ``sb3_naf/Reacher3-v0`` / ``sb3_naf/Reacher3FixedTarget-v0`` (it holds fingertip - target) and
+    ``sb3_naf/Peg-v0`` (it holds the arm's joint angles and velocities: the reward of the state they encode, alignment
+    and success terms included). The cost weights are read from an env made with ``env_kwargs``. Others (Gymnasium's
     other envs) return None.
 
     :param env_id: the registered id
@@ -147,6 +148,7 @@ def observation_reward_fn(env_id: str, env_kwargs: dict | None = None) -> Observ
     import gymnasium as gym
 
     from sb3_naf.envs.cartpole_swingup import CartpoleSwingupEnv
+    from sb3_naf.envs.peg import PegEnv
     from sb3_naf.envs.reacher3 import Reacher3Env
 
     try:
@@ -178,6 +180,19 @@ def observation_reward_fn(env_id: str, env_kwargs: dict | None = None) -> Observ
             return 0.5 * (1.0 + cos_theta) - cart * np.square(x) - ctrl * np.sum(np.square(actions), axis=1)
 
         return cartpole
+    if isinstance(env, PegEnv):
+        peg = env
+
+        def peg_reward(observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray) -> np.ndarray:
+            # observation [cos q (3), sin q (3), q_dot (3), tip (2), tip - bottom (2)]: the arm's whole state (the angles
+            # modulo 2 pi, which the kinematics do not see), so PegEnv.reward of the state it encodes is the env's
+            # reward (alignment and success terms included), checked against the env's step in tests/test_rewards
+            next_states = np.zeros((len(next_observations), peg.state_size))
+            next_states[:, peg._qpos_slice] = np.arctan2(next_observations[:, 3:6], next_observations[:, 0:3])
+            next_states[:, peg._qvel_slice] = next_observations[:, 6:9]
+            return peg.reward(next_states, actions, next_states)  # the reward reads the state after the step only
+
+        return peg_reward
     if isinstance(env, Reacher3Env):
         ctrl = float(env.ctrl_cost_weight)
 

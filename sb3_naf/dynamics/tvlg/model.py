@@ -70,7 +70,7 @@ class TVLGModel(LearnedDynamicsModel):
 
     **Rewards.** ``reward_fn(obs, actions, next_obs) -> (B,)`` when given (:meth:`from_env` gives the env's own
     reward on observations where the observation determines it, :func:`~sb3_naf.dynamics.rewards.observation_reward_fn`:
-    CartpoleSwingup and Reacher3); else, when :meth:`fit` gets rewards, a
+    Reacher-v5, CartpoleSwingup, Reacher3 and Peg); else, when :meth:`fit` gets rewards, a
     global quadratic model r(x, u) ~ c + g^T z + 1/2 z^T H z, z = [x; u], by ridge least squares over all valid
     transitions (:func:`fit_quadratic_reward`, RMSE in :attr:`reward_fit_rmse`); it ignores x_{t+1}. Without either,
     the model is dynamics-only: :meth:`transition` and :meth:`linearize` work, the methods that need rewards raise.
