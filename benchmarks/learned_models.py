@@ -138,28 +138,57 @@ def speed_up(record_by_variant: dict[str, dict[str, Any]], variant: str) -> floa
 def tvlg_rows(variants: list[str], default_length: int = 10) -> list[str]:
     """
     :param default_length: the rollout length of the rows without an ``_l<N>`` suffix (--rollout-length)
-    :return: the ImR-from-TVLG rows of the summary (no iLQG episodes), the ``_tau`` forms where run, shortest
-        rollouts first
+    :return: the learned-local-model rows of the summary: iLQG-x from TVLG without imagination first, then ImR from
+        TVLG (with or without iLQG-x; the ``_tau`` forms where run), shortest rollouts first
     """
-    rows = [v for v in variants if v.startswith("naf_imr_tvlg") and "ilqg" not in v]
+    ilqg_only = sorted(v for v in variants if "_ilqg" in v and "_imr" not in v)
+    rows = [v for v in variants if v.startswith("naf_imr_tvlg")]
     tau_rows = [v for v in rows if "tau" in v.split("_")]
-    return sorted(
+    return ilqg_only + sorted(
         tau_rows or rows,
-        key=lambda v: (acceleration.rollout_length(v, default_length), acceleration.imagination_stop(v) is not None),
+        key=lambda v: (
+            "_ilqg" in v,
+            acceleration.rollout_length(v, default_length),
+            acceleration.imagination_stop(v) is not None,
+            v,
+        ),
     )
 
 
-def summary_header(tvlg_variants: list[str], default_length: int) -> list[str]:
-    """:return: the summary table's header: plain NAF's median episodes, then each row's speed-up (and the share)"""
-    header = ["env", "NAF: median episodes", f"ImR (true), l = {default_length}"]
-    for variant in tvlg_variants:
-        stop = acceleration.imagination_stop(variant)
-        parts = variant.split("_")
-        off = f", off after {stop} episodes" if stop is not None else ""
-        mean = ", mean" if "mean" in parts else ""
-        cut = next((f", cut at {p[3:]}" for p in parts if p.startswith("dis") and p[3:]), "")
-        header += [f"ImR (TVLG{mean}), l = {acceleration.rollout_length(variant, default_length)}{cut}{off}", "recovered"]
-    return header
+#: the summary's columns: one line per (env, learned-model row)
+SUMMARY_HEADER = [
+    "env",
+    "row",
+    "NAF: median episodes",
+    "row: median episodes",
+    "speed-up",
+    "ImR (true): speed-up",
+    "recovered",
+    "target (recovered >= 0.5)",
+]
+
+
+def summary_line(
+    env_id: str, records: dict[str, dict[str, Any]], variant: str, true_row: str, budget_episodes: float
+) -> list[str]:
+    """
+    :return: the summary line of one learned-model row: the medians, its speed-up over plain NAF, the true model's, the
+        share of the true model's gain it recovers, (speed-up - 1) / (true speed-up - 1), and whether that is >= 0.5
+        (nan where the true model gives no speed-up)
+    """
+    true_speed_up = speed_up(records, true_row)
+    row_speed_up = speed_up(records, variant)
+    recovered = (row_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
+    return [
+        env_id,
+        acceleration.LABELS.get(variant, variant),
+        episodes_cell(median_episodes(records.get("naf")), budget_episodes),
+        episodes_cell(median_episodes(records.get(variant)), budget_episodes),
+        speed_up_cell(records, variant, row_speed_up, budget_episodes),
+        speed_up_cell(records, true_row, true_speed_up, budget_episodes),
+        f"{recovered:.2f}",
+        "met" if recovered >= 0.5 else "missed",
+    ]
 
 
 def episodes_cell(episodes: float, budget_episodes: float) -> str:
@@ -215,7 +244,7 @@ def main() -> None:
         run_grid("acceleration", "run_one", grid, paths, args.jobs, args.ray_address)
     sections, summary = [], []
     tvlg_variants = tvlg_rows(args.variants, args.rollout_length)
-    header = summary_header(tvlg_variants, args.rollout_length)
+    header = SUMMARY_HEADER
     for env_id in args.envs:
         env_args = argparse.Namespace(
             env=env_id,
@@ -238,18 +267,8 @@ def main() -> None:
         with open(os.path.join(args.out, env_args.tag + ".json")) as file:
             records = {r["variant"]: r for r in json.load(file)["results"]}
         true_row = "naf_imr_tau" if "naf_imr_tau" in args.variants else "naf_imr"
-        true_speed_up = speed_up(records, true_row)
         budget_episodes = args.samples / gym.spec(env_id).max_episode_steps
-        line = [
-            env_id,
-            episodes_cell(median_episodes(records.get("naf")), budget_episodes),
-            speed_up_cell(records, true_row, true_speed_up, budget_episodes),
-        ]
-        for tvlg_row in tvlg_variants:
-            tvlg_speed_up = speed_up(records, tvlg_row)
-            recovered = (tvlg_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
-            line += [speed_up_cell(records, tvlg_row, tvlg_speed_up, budget_episodes), f"{recovered:.2f}"]
-        summary.append(line)
+        summary += [summary_line(env_id, records, row, true_row, budget_episodes) for row in tvlg_variants if row in records]
         with open(os.path.join(args.out, env_args.tag + ".md")) as file:
             table = file.read().split("\n\n")
         sections.append((env_id, env_args.tag, next((part for part in table if part.startswith("| run")), "")))
@@ -275,8 +294,9 @@ def main() -> None:
         )
         file.write("Speed-up over plain NAF in real episodes to plain NAF's threshold (medians over all seeds, a seed ")
         file.write("that did not reach the threshold counted as beyond the budget; nan: the median seed of NAF or of the ")
-        file.write("row did not reach it), and the share of the true-model speed-up that TVLG imagination recovers ")
-        file.write("(target: >= 0.5 on at least two of the three tasks; nan where the true model gives no speed-up):\n\n")
+        file.write("row did not reach it), and the share of the true-model speed-up that each learned-model row ")
+        file.write("recovers, (speed-up - 1) / (true speed-up - 1) (target, for ImR (TVLG) with iLQG-x: >= 0.5 on at least ")
+        file.write("two of the three tasks; nan where the true model gives no speed-up):\n\n")
         file.write(markdown_table(header, summary) + "\n\n")
         for env_id, tag, table in sections:
             file.write(f"## {env_id}\n\n{table}\n\n![]({tag}.png)\n\n")

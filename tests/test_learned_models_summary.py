@@ -40,17 +40,35 @@ def test_rollout_length_suffix_and_the_tvlg_rows() -> None:
     assert acceleration.rollout_length("naf_ilqg0.5", 10) == 10  # "ilqg0.5" is no length
     assert acceleration.parse("naf_imr_tvlg_tau_l1") == ("naf", "tvlg", 0.0, 0.0)
     variants = ["naf", "naf_imr_tvlg", "naf_imr_tvlg_tau_l3", "naf_imr_tvlg_ilqg0.5_tau", "naf_imr_tvlg_tau", "naf_imr_tau"]
-    assert learned_models.tvlg_rows(variants) == ["naf_imr_tvlg_tau_l3", "naf_imr_tvlg_tau"]  # l = 3 before l = 10
+    # iLQG-x alone first, then ImR from TVLG: l = 3 before l = 10, with iLQG-x after without
+    assert learned_models.tvlg_rows([*variants, "naf_ilqg0.5"]) == [
+        "naf_ilqg0.5",
+        "naf_imr_tvlg_tau_l3",
+        "naf_imr_tvlg_tau",
+        "naf_imr_tvlg_ilqg0.5_tau",
+    ]
     assert learned_models.tvlg_rows(["naf", "naf_imr_tvlg"]) == ["naf_imr_tvlg"]
-    header = learned_models.summary_header(["naf_imr_tvlg_tau_l3", "naf_imr_tvlg_tau"], 10)
-    assert header[2:] == ["ImR (true), l = 10", "ImR (TVLG), l = 3", "recovered", "ImR (TVLG), l = 10", "recovered"]
     # _stop<N>: imagination off after N real episodes, beside the rollout length
     assert acceleration.imagination_stop("naf_imr_tvlg_tau_stop30") == 30
     assert acceleration.imagination_stop("naf_imr_tvlg_tau_l3") is None
     assert acceleration.rollout_length("naf_imr_tvlg_tau_l3_stop30", 10) == 3
     rows = learned_models.tvlg_rows(["naf_imr_tvlg_tau_stop30", "naf_imr_tvlg_tau", "naf_imr_tvlg_tau_l1"])
     assert rows == ["naf_imr_tvlg_tau_l1", "naf_imr_tvlg_tau", "naf_imr_tvlg_tau_stop30"]
-    assert learned_models.summary_header(["naf_imr_tvlg_tau_stop30"], 10)[3] == "ImR (TVLG), l = 10, off after 30 episodes"
-    # _mean and _dis<x> are named, so rows of the same length stay apart
-    header = learned_models.summary_header(["naf_imr_tvlg_mean_tau_l3", "naf_imr_tvlg_mean_tau_l3_dis1.2"], 10)
-    assert header[3::2] == ["ImR (TVLG, mean), l = 3", "ImR (TVLG, mean), l = 3, cut at 1.2"]
+
+
+def test_summary_line_recovers_the_share_of_the_true_models_gain() -> None:
+    # NAF 60 episodes, the true model 20 (3x), the row 30 (2x): half of the true model's gain, the target met
+    records = {"naf": record(60, 60, 70), "naf_imr_tau": record(20, 20, 30), "naf_ilqg0.5": record(30, 30, 40)}
+    line = learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)
+    assert line == ["Peg", "NAF + iLQG-0.5 (TVLG)", "60", "30", "2.00", "3.00", "0.50", "met"]
+    records["naf_ilqg0.5"] = record(50, 40, 45)  # 60 / 45: a sixth of the gain
+    line = learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)
+    assert line[4:] == ["1.33", "3.00", "0.17", "missed"]
+    records["naf_ilqg0.5"] = record(math.nan, math.nan, 45)  # its median seed beyond the budget
+    assert learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)[3:] == [
+        "> 80",
+        "nan",
+        "3.00",
+        "nan",
+        "missed",
+    ]
