@@ -41,32 +41,50 @@ VARIANTS: list[tuple[str, int, dict[str, Any]]] = [
 STEPS = (1, 3, 10)
 
 
-def collect(env_id: str, samples: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def collect(env_id: str, samples: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """
     Plain NAF (``zoo_configs/naf.yml``) for ``samples`` steps.
 
-    :return: its episodes' observations, each (T+1, dx), and env actions, each (T, du)
+    :return: its episodes' observations, each (T+1, dx), env actions, each (T, du), and whether MuJoCo had a contact
+        after each step, each (T,) float (1 / 0; NaN for an episode's last step, whose MjData the reset has replaced)
     """
     import torch as th
     from learning import build_experiment
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Contacts(BaseCallback):
+        """``data.ncon > 0`` of the training env after each step (the env is in process: a DummyVecEnv)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.flags: list[float] = []
+
+        def _on_step(self) -> bool:
+            done = bool(np.asarray(self.locals["dones"])[0])
+            data = self.training_env.envs[0].unwrapped.data  # type: ignore[attr-defined]
+            self.flags.append(float("nan") if done else float(data.ncon > 0))
+            return True
 
     th.set_num_threads(1)
     experiment = build_experiment("naf", env_id, seed)
     model = experiment.model
-    model.learn(samples)
+    contacts = Contacts()
+    model.learn(samples, callback=contacts)
     buffer = model.replay_buffer
     n = buffer.size()
     obs = buffer.observations[:n, 0].reshape(n, -1).astype(np.float64)
     next_obs = buffer.next_observations[:n, 0].reshape(n, -1).astype(np.float64)
     actions = model.policy.unscale_action(buffer.actions[:n, 0]).astype(np.float64)
+    flags = np.asarray(contacts.flags[:n])
     ends = np.flatnonzero(buffer.dones[:n, 0] > 0)
-    episodes_obs, episodes_act = [], []
+    episodes_obs, episodes_act, episodes_contact = [], [], []
     begin = 0
     for end in ends:
         episodes_obs.append(np.concatenate([obs[begin : end + 1], next_obs[end : end + 1]]))
         episodes_act.append(actions[begin : end + 1])
+        episodes_contact.append(flags[begin : end + 1])
         begin = end + 1
-    return episodes_obs, episodes_act
+    return episodes_obs, episodes_act, episodes_contact
 
 
 def pad(episodes_obs: list[np.ndarray], episodes_act: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -164,7 +182,7 @@ def main() -> None:
     import sb3_naf  # noqa: F401  (registers the envs)
     from sb3_naf.dynamics import TVLGModel
 
-    episodes_obs, episodes_act = collect(args.env, args.samples, args.seed)
+    episodes_obs, episodes_act, episodes_contact = collect(args.env, args.samples, args.seed)
     obs_all, act_all, len_all = pad(episodes_obs, episodes_act)
     flat = np.concatenate(episodes_obs)
     scale = np.maximum(flat.std(axis=0), 1e-8)
@@ -201,6 +219,22 @@ def main() -> None:
         "no_change": np.sqrt(still_dims.mean(axis=0)).tolist(),
         "pooled_linear_in_sample": pooled_linear_in_sample(episodes_obs, episodes_act, scale).tolist(),
     }
+    # the same held-out one-step errors split by whether the true step ended in contact (MuJoCo's ncon > 0)
+    contact = np.concatenate(
+        [np.concatenate([episodes_contact[e][: len_all[e]] for e in range(len(episodes_obs))[h]]) for h in held_out]
+    )
+    by_contact = []
+    for name, rows_in in (("contact", contact == 1.0), ("no contact", contact == 0.0)):
+        if rows_in.any():
+            by_contact.append(
+                {
+                    "steps": name,
+                    "n": int(rows_in.sum()),
+                    "error": float(np.sqrt(np.mean(error[rows_in] ** 2))),
+                    "no_change": float(np.sqrt(np.mean(still[rows_in] ** 2))),
+                    "mean_distance": float(np.mean(distance[rows_in])),
+                }
+            )
     edges = np.quantile(distance, np.linspace(0.0, 1.0, 11))
     bands = []
     for lo, hi in itertools.pairwise(edges):
@@ -223,6 +257,7 @@ def main() -> None:
         "no_change": no_change,
         "rows": rows,
         "by_distance": bands,
+        "by_contact": by_contact,
         "per_dimension": per_dimension,
     }
     write_json(os.path.join(args.out, f"{tag}.json"), result)
@@ -252,6 +287,22 @@ def main() -> None:
                     f"{b['error'] / b['no_change']:.2f}",
                 ]
                 for b in bands
+            ],
+        )
+        + "\n\nThe same held-out one-step errors by whether the true step ended with a MuJoCo contact (`data.ncon > 0`; "
+        "an episode's last step is left out):\n\n"
+        + markdown_table(
+            ["steps", "count", "model error, k = 1", "no change, k = 1", "model / no change", "mean input distance"],
+            [
+                [
+                    b["steps"],
+                    b["n"],
+                    f"{b['error']:.3f}",
+                    f"{b['no_change']:.3f}",
+                    f"{b['error'] / b['no_change']:.2f}",
+                    f"{b['mean_distance']:.2f}",
+                ]
+                for b in by_contact
             ],
         )
         + "\n\nThe benchmarks' fit per observation dimension (held-out one-step RMS error, std units), against no change "
