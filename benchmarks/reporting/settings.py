@@ -117,6 +117,12 @@ EXPECTED_SETS: tuple[tuple[str, str, str], ...] = (
 #: Descriptions of tags that are not expected sets themselves.
 EXTRA_DESCRIPTIONS = (
     ("learned_models_8k", "Algorithm 2 with learned local models at twice the budget (8000 real samples): speed-ups"),
+    (
+        "learned_models_peg_reward",
+        "Algorithm 2 with learned local models on Peg with its reward on observations (no quadratic reward fit)",
+    ),
+    ("mbpo_ip", "MBPO's recipe with MBPO's own InvertedPendulum config against SAC"),
+    ("model_error_*", "a learned model's imagined rollouts against the true simulator, and the Bellman targets"),
     ("learned_models_*", "the paper's Table 2 form with learned local models on one env"),
     ("canada2d_noise", "plain NAF on Canada2d at the paper's 200k steps with Gaussian noise 0.1 (one seed)"),
     ("tvlg_fit_*", "the TVLG fit's held-out open-loop error on plain NAF's episodes, by fit variant and input distance"),
