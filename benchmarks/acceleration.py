@@ -28,7 +28,8 @@ Variants (``--variants``):
   (``TVLGModel(imagination_noise=False)``), ``_dis<x>``: each rollout cut before its first step whose input distance
   from the fit's data at its t exceeds x (``TVLGModel.disagreement``), ``_prior<N>``: the fit's prior with N
   pseudo-samples (``TVLGModel(prior_strength=N)``), ``_cstarts``: rollouts only from the iLQG episodes' states
-  (``ImaginationRolloutCallback(controller_starts=..., agent_starts=False)``)
+  (``ImaginationRolloutCallback(controller_starts=..., agent_starts=False)``), ``_fitexp``: KL-iLQG on the quadratic
+  reward fit, imagination on the env's reward (``TVLGModel(expansion_reward="fit")``)
 
 Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env).
 Table 2's form: best evaluation return and the real episodes needed to come within 5% of that best value; also the
@@ -113,6 +114,11 @@ VARIANTS = (
     "naf_ilqg0.5_prior10",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10_cstarts",
+    # _fitexp: KL-iLQG expands the quadratic reward fit, imagination uses the env's reward (TVLGModel(expansion_reward=
+    # "fit"): Peg's exact reward made its iLQG-0.5 episodes worse, benchmarks/results/learned_models_peg_reward.md)
+    "naf_ilqg0.5_fitexp",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
 )
 LABELS = {
     "naf": "NAF",
@@ -157,6 +163,11 @@ LABELS = {
     "naf_imr_tvlg_mean_tau_l3_dis1.2": "NAF + ImR (TVLG mean, l = 3, rollouts cut at input distance 1.2), target rate "
     "per real step",
     "naf_ilqg0.5_prior10": "NAF + iLQG-0.5 (TVLG, prior n0 = 10)",
+    "naf_ilqg0.5_fitexp": "NAF + iLQG-0.5 (TVLG, iLQG on the quadratic reward fit)",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp": "NAF + ImR + iLQG-0.5 (TVLG mean, l = 3, iLQG on the quadratic reward "
+    "fit), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp": "NAF + ImR + iLQG-0.5 (TVLG mean, l = 3, rollouts from the iLQG "
+    "episodes' states only, iLQG on the quadratic reward fit), target rate per real step",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10": "NAF + ImR + iLQG-0.5 (TVLG mean, prior n0 = 10, l = 3), target rate "
     "per real step",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10_cstarts": "NAF + ImR + iLQG-0.5 (TVLG mean, prior n0 = 10, l = 3, "
@@ -233,6 +244,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
             gym.make(env_id),
             imagination_noise="mean" not in variant.split("_"),
             prior_strength=float(_numbered_part(variant, "prior") or 1),
+            expansion_reward="fit" if "fitexp" in variant.split("_") else "reward_fn",
         )
         mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=10)
         callbacks.append(mpc)

@@ -406,3 +406,37 @@ def test_same_seed_same_buffers_with_each_learned_model(kind: str) -> None:
     for key in first:
         np.testing.assert_array_equal(first[key], second[key], err_msg=key)
     assert not np.array_equal(first["imagined_next_obs"][:10], other["imagined_next_obs"][:10])
+
+
+def test_expansion_of_the_fitted_reward_beside_the_envs_own(tmp_path) -> None:
+    """expansion_reward="fit": KL-iLQG expands the quadratic reward fit (a smooth surrogate of Peg's stepped success
+    bonus), imagined steps still get the env's reward; saved and loaded with the option."""
+    env = gym.make("sb3_naf/Peg-v0")
+    rng = np.random.default_rng(0)
+    obs, act, rew = [], [], []
+    for episode in range(6):
+        o, _ = env.reset(seed=episode)
+        episode_obs, episode_act, episode_rew = [o], [], []
+        for _ in range(100):
+            a = rng.uniform(-0.3, 0.3, size=3).astype(np.float32)
+            o, r, *_ = env.step(a)
+            episode_obs.append(o), episode_act.append(a), episode_rew.append(r)
+        obs.append(episode_obs), act.append(episode_act), rew.append(episode_rew)
+    obs, act, rew = np.array(obs), np.array(act, dtype=np.float64), np.array(rew)
+    exact = TVLGModel.from_env(env, seed=0).fit(obs, act, rew)
+    fitted = TVLGModel.from_env(env, seed=0, expansion_reward="fit").fit(obs, act, rew)
+    assert not exact.reward_quadratic and fitted.reward_quadratic and fitted.reward_fn is not None
+    states = fitted.states_from_observations(obs[0, :100], np.arange(100))
+    z = np.concatenate([obs[0, :100], np.clip(act[0], -1, 1)], axis=1)
+    expansion = fitted.reward_expansion(states, act[0])
+    np.testing.assert_allclose(expansion.rx, (fitted.reward_g + z @ fitted.reward_H)[:, :13], rtol=1e-12, atol=1e-12)
+    assert not np.allclose(exact.reward_expansion(states, act[0]).rx, expansion.rx)
+    # the imagined rewards: the env's own, for both
+    step = fitted.step(states, act[0])
+    np.testing.assert_allclose(step.rewards, exact.step(states, act[0]).rewards, rtol=0, atol=0)
+    fitted.save(tmp_path / "peg.npz")
+    loaded = TVLGModel.load(tmp_path / "peg.npz")
+    assert loaded.expansion_reward == "fit"
+    np.testing.assert_array_equal(loaded.reward_expansion(states, act[0]).rx, expansion.rx)
+    with pytest.raises(ValueError, match="expansion_reward"):
+        TVLGModel(3, 1, expansion_reward="quadratic")

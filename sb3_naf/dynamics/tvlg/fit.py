@@ -73,7 +73,8 @@ def fit(
 ) -> "TVLGModel":
     """
     Fit (F_t, f_t, Sigma_t) for t = 0..T-1 on N time-aligned episodes (replacing any earlier fit), the Gaussian of
-    the first observations and, with ``rewards`` and no ``reward_fn``, the quadratic reward model.
+    the first observations and, with ``rewards`` and no ``reward_fn`` (or ``expansion_reward="fit"``), the quadratic
+    reward model.
 
     :param observations: (N, T + 1, dx) x_0..x_T of each episode (NaN allowed past an episode's length)
     :param actions: (N, T, du) in env units
@@ -107,7 +108,7 @@ def fit(
     _set_dynamics(self, (F, f, cov), global_fit, counts)
     _set_input_gaussians(self, mu_hat, sigma, empty, mu_global, sigma_global)
     _fit_start(self, obs[:, 0], sigma_global, floor)
-    if self.reward_fn is None and rew is not None:
+    if rew is not None and (self.reward_fn is None or self.expansion_reward == "fit"):
         c, g, h, rmse = fit_quadratic_reward(points[:, :p], rew[episodes, times], self.reward_ridge)
         self.reward_quadratic = True
         self.reward_c, self.reward_g, self.reward_H, self.reward_fit_rmse = c, g, np.ascontiguousarray(h), rmse

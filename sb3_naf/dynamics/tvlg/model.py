@@ -95,6 +95,11 @@ class TVLGModel(LearnedDynamicsModel):
         :func:`make_positive_definite`) [cbfinn/gps: 1e-6, absolute]
     :param reward_fn: (obs, actions, next_obs) -> (B,) rewards in numpy (vectorised); not saved: pass it to :meth:`load`
     :param reward_ridge: ridge of the quadratic reward fit, relative to the standardised features' scale
+    :param expansion_reward: the reward that :meth:`reward_expansion` (KL-iLQG's quadratic expansion) expands:
+        ``"reward_fn"`` (the ``reward_fn`` where given, by finite differences; else the quadratic fit) or ``"fit"``
+        (the quadratic fit to the episodes' rewards, fitted also beside a ``reward_fn``: a smooth surrogate where the
+        reward has steps, such as Peg's success bonus, whose finite differences are zero or huge; measured in
+        benchmarks/results/learned_models_peg_reward.md). Imagined rewards always come from ``reward_fn`` where given
     :param termination_fn: (obs, actions, next_obs) -> (B,) bool; default: the rule of ``env_id`` when given, else no
         terminations. A custom function is not saved: pass it to :meth:`load`.
     :param env_id: a registered env id whose termination rule on observations is known
@@ -122,6 +127,7 @@ class TVLGModel(LearnedDynamicsModel):
         ridge: float = 1e-6,
         reward_fn: ObservationRewardFn | None = None,
         reward_ridge: float = 1e-6,
+        expansion_reward: str = "reward_fn",
         termination_fn: ObservationTerminationFn | None = None,
         env_id: str | None = None,
         env_kwargs: dict[str, Any] | None = None,
@@ -139,6 +145,8 @@ class TVLGModel(LearnedDynamicsModel):
             raise ValueError(f"prior_strength must be > 0 with a prior, got {prior_strength}")
         if not ridge >= 0 or not reward_ridge >= 0:
             raise ValueError(f"ridge and reward_ridge must be >= 0, got {ridge} and {reward_ridge}")
+        if expansion_reward not in ("reward_fn", "fit"):
+            raise ValueError(f"expansion_reward must be 'reward_fn' or 'fit', got {expansion_reward!r}")
         if int(gmm_components) != gmm_components or gmm_components < 1:
             raise ValueError(f"gmm_components must be a positive integer, got {gmm_components!r}")
         self.observation_dim = int(observation_dim)
@@ -153,6 +161,7 @@ class TVLGModel(LearnedDynamicsModel):
         self.prior_strength = float(prior_strength)
         self.ridge = float(ridge)
         self.reward_ridge = float(reward_ridge)
+        self.expansion_reward = expansion_reward
         self.imagination_noise = bool(imagination_noise)
         self.gmm_components = int(gmm_components)
         self.reward_fn = reward_fn
@@ -455,7 +464,11 @@ class TVLGModel(LearnedDynamicsModel):
         dx = self.observation_dim
         z = np.concatenate([obs, act], axis=1)
         horizon, p = z.shape
-        if self.reward_fn is None:
+        if self.reward_fn is None or self.expansion_reward == "fit":
+            if not self.reward_quadratic:
+                raise RuntimeError(
+                    "TVLGModel(expansion_reward='fit') expands the quadratic reward fit: pass rewards to fit() / fit_store()"
+                )
             grad = self.reward_g + z @ self.reward_H  # H symmetric
             r = self.reward_c + z @ self.reward_g + 0.5 * np.einsum("bi,ij,bj->b", z, self.reward_H, z)
             h = np.broadcast_to(self.reward_H, (horizon, p, p))

@@ -40,6 +40,7 @@ def _config(self) -> dict[str, Any]:
         "prior_strength": self.prior_strength,
         "ridge": self.ridge,
         "reward_ridge": self.reward_ridge,
+        "expansion_reward": self.expansion_reward,
         "env_id": self.env_id,
         "env_kwargs": self.env_kwargs,
         "imagination_noise": self.imagination_noise,
