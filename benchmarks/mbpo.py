@@ -57,6 +57,11 @@ def recipe_settings(args: argparse.Namespace) -> dict[str, Any]:
     return task
 
 
+def budget(args: argparse.Namespace, variant: str) -> int:
+    """:return: the real steps of the variant: ``--baseline-samples`` for SAC where given, else ``--samples``"""
+    return int(args.baseline_samples) if variant == "sac" and args.baseline_samples else int(args.samples)
+
+
 def describe(task: dict[str, Any]) -> str:
     """:return: the recipe's settings in words (a schedule of the rollout length as its lengths at 0 and 1e6 steps)"""
     parts = []
@@ -110,8 +115,9 @@ def run_one(env_id: str, variant: str, seed: int, args: argparse.Namespace, path
         print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
 
     callbacks: list[Any] = [imagination] if imagination else []
-    callbacks.append(budget_evaluation(lambda algo: algo.num_timesteps, args.samples, args.eval_every, record))
-    model.learn(args.samples, callback=callbacks)
+    samples = budget(args, variant)
+    callbacks.append(budget_evaluation(lambda algo: algo.num_timesteps, samples, args.eval_every, record))
+    model.learn(samples, callback=callbacks)
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=FIELDS)
@@ -129,9 +135,12 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
 
     runs = load_runs(run_dir, args.env, list(VARIANTS), args.seeds)
     base = runs.get("sac")
-    # SAC's threshold: within 5% of its mean best return, as benchmarks/acceleration.py's plain-NAF threshold
+    # SAC's threshold: within 5% of its mean best return, as benchmarks/acceleration.py's plain-NAF threshold (or
+    # --threshold)
     threshold = float(np.mean([max(r["eval_mean"] for r in rows) for rows in base])) if base else float("nan")
     threshold -= 0.05 * abs(threshold)
+    if args.threshold is not None:
+        threshold = float(args.threshold)
     sac_steps = float(np.median([first_reaching(rows, threshold) for rows in base])) if base else float("nan")
     records, table = [], []
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -178,7 +187,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         ax.plot(x, curves.mean(axis=0), label=LABELS[variant])
         ax.fill_between(x, curves.mean(axis=0) - curves.std(axis=0), curves.mean(axis=0) + curves.std(axis=0), alpha=0.15)
     if base:
-        ax.axhline(threshold, color="grey", lw=0.8, ls="--", label="SAC: within 5% of its best")
+        ax.axhline(threshold, color="grey", lw=0.8, ls="--", label="threshold")
     ax.set_xlabel("real env steps")
     ax.set_ylabel(f"evaluation return ({args.eval_episodes} episodes), mean ± std over seeds")
     ax.set_title(f"{args.env}: MBPO's recipe against SAC")
@@ -211,11 +220,13 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         task = recipe_settings(args)
         starts = task.pop("learning_starts")
         described = describe(task) or "no task config of MBPO's"
+        rule = "the return given by --threshold" if args.threshold is not None else "within 5% of SAC's mean best"
         file.write(
-            f"{args.samples} real steps per run, {starts} random steps first (both), SAC's networks "
+            f"{args.samples} real steps per run (SAC: {budget(args, 'sac')}), {starts} random steps first (both), "
+            "SAC's networks "
             f"{args.net_arch or 'SB3 default'} (both; SAC otherwise SB3's defaults), the greedy policy "
             f"evaluated every {args.eval_every} steps on {args.eval_episodes} episodes. MBPO: {described}, the "
-            f"recipe's other defaults. 'SAC's threshold': within 5% of SAC's mean best "
+            f"recipe's other defaults. 'SAC's threshold': {rule} "
             f"({threshold:.1f}); 'steps / SAC's': the median real steps to it over SAC's (all seeds must reach it). "
             f"Wall time: {args.jobs} runs shared the 2 cores.\n\n"
         )
@@ -239,6 +250,8 @@ def main() -> None:
     parser.add_argument(
         "--net-arch", type=int, nargs="*", default=[64, 64], help="SAC's hidden layers, both runs [SB3 and MBPO: 256 256]"
     )
+    parser.add_argument("--baseline-samples", type=int, default=None, help="SAC's real steps [default: --samples]")
+    parser.add_argument("--threshold", type=float, default=None, help="the return both rows must reach [SAC's best - 5%%]")
     parser.add_argument("--eval-every", type=int, default=500)
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--jobs", type=int, default=2)
