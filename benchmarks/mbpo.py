@@ -57,6 +57,12 @@ def recipe_settings(args: argparse.Namespace) -> dict[str, Any]:
     return task
 
 
+def beyond(steps: Any) -> np.ndarray:
+    """:return: the steps to a threshold with the seeds that never reached it (NaN) as beyond the budget (inf)"""
+    steps = np.asarray(steps, dtype=float)
+    return np.where(np.isfinite(steps), steps, np.inf)
+
+
 def budget(args: argparse.Namespace, variant: str) -> int:
     """:return: the real steps of the variant: ``--baseline-samples`` for SAC where given, else ``--samples``"""
     return int(args.baseline_samples) if variant == "sac" and args.baseline_samples else int(args.samples)
@@ -141,7 +147,9 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
     threshold -= 0.05 * abs(threshold)
     if args.threshold is not None:
         threshold = float(args.threshold)
-    sac_steps = float(np.median([first_reaching(rows, threshold) for rows in base])) if base else float("nan")
+    # medians over all seeds, a seed that never reached the threshold counted as beyond the budget (inf), as
+    # learned_models.py's summary: finite when more than half the seeds reached it
+    sac_steps = float(np.median(beyond([first_reaching(rows, threshold) for rows in base]))) if base else float("nan")
     records, table = [], []
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for variant, seed_runs in runs.items():
@@ -149,7 +157,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
         finals = np.array([rows[-1]["eval_mean"] for rows in seed_runs])
         reach = np.array([first_reaching(rows, threshold) for rows in seed_runs])
         reached = reach[np.isfinite(reach)]
-        median = float(np.median(reach)) if len(reached) == len(reach) else float("nan")
+        median = float(np.median(beyond(reach)))
         per_step = [rows[-1]["wall_s"] / rows[-1]["samples"] for rows in seed_runs]
         fit_share = [rows[-1]["fit_s"] / rows[-1]["wall_s"] for rows in seed_runs]
         record = {
@@ -161,6 +169,7 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
             "steps_to_sac_threshold": reach.tolist(),
             "median_steps_to_sac_threshold": median,
             "ratio_to_sac": median / sac_steps if np.isfinite(median) and np.isfinite(sac_steps) else None,
+            # (medians over all seeds: a seed short of the threshold counted as beyond its budget)
             "wall_ms_per_real_step": 1000 * float(np.mean(per_step)),
             "fit_share_of_wall": float(np.mean(fit_share)),
             "fit_s_per_run": float(np.mean([rows[-1]["fit_s"] for rows in seed_runs])),
@@ -227,7 +236,8 @@ def aggregate(args: argparse.Namespace, run_dir: str) -> None:
             f"{args.net_arch or 'SB3 default'} (both; SAC otherwise SB3's defaults), the greedy policy "
             f"evaluated every {args.eval_every} steps on {args.eval_episodes} episodes. MBPO: {described}, the "
             f"recipe's other defaults. 'SAC's threshold': {rule} "
-            f"({threshold:.1f}); 'steps / SAC's': the median real steps to it over SAC's (all seeds must reach it). "
+            f"({threshold:.1f}); 'steps / SAC's': the median real steps to it over SAC's (medians over all seeds, a "
+            "seed that never reached it counted as beyond its budget). "
             f"Wall time: {args.jobs} runs shared the 2 cores.\n\n"
         )
         file.write(markdown_table(header, table) + "\n")
