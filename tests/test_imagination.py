@@ -468,3 +468,31 @@ def test_controller_starts_arguments() -> None:
     callback = ImaginationRolloutCallback(controller_starts=mpc, agent_starts=False)
     with pytest.raises(ValueError, match="mpc_fraction < 1"):
         model.learn(10, callback=CallbackList([mpc, callback]))
+
+
+def test_episodes_in_progress_are_kept_whatever_the_other_envs_finish() -> None:
+    """Two envs whose episodes end at different steps (InvertedPendulum terminates): with recent_episodes=1, the
+    episode each env is in stays recorded however many episodes the other env finishes meanwhile, and so do its
+    starts (a trim by position dropped the older env's episode in progress, and its later starts with it)."""
+    env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0)
+    model = NAF("MlpPolicy", env, seed=0, **small(), **paper_schedule(1, 2))
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    callback = ImaginationRolloutCallback(rollout_length=2, n_rollouts=2, rollout_freq=5, recent_episodes=1)
+
+    class Check(BaseCallback):  # after the imagination callback's step, at every step
+        dropped = 0
+
+        def _on_step(self) -> bool:
+            kept = {eid for eid, _ in callback._episodes}
+            self.dropped += sum(eid not in kept for eid in callback._episode_ids)
+            return True
+
+    check = Check()
+    model.learn(300, callback=CallbackList([callback, check]))
+    assert check.dropped == 0
+    kept = dict(callback._episodes)
+    for i, eid in enumerate(callback._episode_ids):
+        assert eid in kept and len(kept[eid]) == callback._time_steps[i] + 1  # every step of it so far is a start
+    finished = [eid for eid in kept if eid not in callback._episode_ids]
+    assert len(finished) == 1 and callback.n_real_episodes > 4
