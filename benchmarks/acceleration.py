@@ -293,7 +293,8 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
                 "eval_mean": float(mean),
                 "eval_std": float(std),
                 "wall_s": time.perf_counter() - start,
-                "fit_s": imagination.fit_seconds if imagination else 0.0,
+                # the learned model's refits: the ensemble's (the imagination callback's), TVLG's (LearnedILQGCallback's)
+                "fit_s": (imagination.fit_seconds if imagination else 0.0) + float(getattr(mpc, "fit_seconds", 0.0)),
             }
         )
         print(f"{env_id} {variant} seed {seed}: {rows[-1]}", flush=True)
@@ -456,6 +457,8 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         finals = np.array([rows[-1]["eval_mean"] for rows in seed_runs])
         collapsed = int(np.sum(bests - finals > naf_spread)) if np.isfinite(naf_spread) else None
         fit_s = [rows[-1].get("fit_s", np.nan) for rows in seed_runs]
+        if ("_tvlg" in variant or "_ilqg" in variant) and not any(f > 0 for f in fit_s):
+            fit_s = [np.nan]  # TVLG runs recorded before the TVLG fits were timed (they show 0): blank
         reached = to_naf[np.isfinite(to_naf)]
         to_fixed = (
             np.array([first_reaching(rows, args.threshold) for rows in seed_runs]) if args.threshold is not None else None

@@ -202,6 +202,7 @@ def test_save_and_load_restore_the_store_the_controller_and_the_fit(tmp_path) ->
     for name in ("F", "input_mean", "input_precision"):  # the input Gaussians: the cut of max_disagreement resumes too
         np.testing.assert_array_equal(getattr(restored.dynamics, name), getattr(callback.dynamics, name))
     assert restored.kl.epsilon == callback.kl.epsilon and restored.n_fits == callback.n_fits
+    assert callback.fit_seconds > 0 and restored.fit_seconds == callback.fit_seconds  # the fits' wall time
     # learning goes on from the restored state
     model.learn(40, callback=restored, reset_num_timesteps=False)
     assert restored.n_fits > callback.n_fits

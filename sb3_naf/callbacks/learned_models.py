@@ -9,6 +9,7 @@ same TVLG model come from :class:`~sb3_naf.callbacks.ImaginationRolloutCallback`
 """
 
 import os
+import time
 import warnings
 from typing import Any
 
@@ -117,7 +118,8 @@ class LearnedILQGCallback(MPCEpisodeCallback):
       is not stored (its time index is unknown).
 
     Logged under ``ilqg/``: episodes, timesteps, total_timesteps, ep_rew_mean, fits, steps, failures, kl, eta,
-    epsilon, expected_reward, adjust_skipped; ``tvlg/``: reward_rmse, store_episodes.
+    epsilon, expected_reward, adjust_skipped; ``tvlg/``: reward_rmse, store_episodes; ``model/fit_time_s`` (wall seconds
+    of the TVLG refits so far, :attr:`fit_seconds`).
 
     **Resume.** :meth:`save` / :meth:`load` extend :class:`MPCEpisodeCallback`'s (see there for what cannot be
     carried: the env's mid-episode state, a controller factory's own state) with the trajectory store, the current
@@ -191,6 +193,8 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         self.n_adjust_skipped = 0
         self.adjust_skipped_reason: str | None = None
         self.n_fits = 0
+        #: wall seconds of the TVLG refits so far (logged ``model/fit_time_s``; the KL-iLQG steps not included)
+        self.fit_seconds = 0.0
         self.horizon = 0
         self._episodes_since_fit = 0
         self._episode: dict[str, list[Any]] | None = None
@@ -315,9 +319,12 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         assert self.store is not None and self.dynamics is not None
         self._episodes_since_fit = 0
         obs, actions, rewards, lengths = self.store.arrays()
+        start = time.perf_counter()
         self.dynamics.fit(obs, actions, rewards, lengths)
+        self.fit_seconds += time.perf_counter() - start
         self.n_fits += 1
         self.logger.record("ilqg/fits", self.n_fits)
+        self.logger.record("model/fit_time_s", self.fit_seconds)
         self.logger.record("tvlg/store_episodes", len(self.store))
         if self.dynamics.reward_fit_rmse is not None:
             self.logger.record("tvlg/reward_rmse", float(self.dynamics.reward_fit_rmse))
@@ -436,6 +443,7 @@ class LearnedILQGCallback(MPCEpisodeCallback):
             n_adjust_skipped=self.n_adjust_skipped,
             adjust_skipped_reason="" if self.adjust_skipped_reason is None else self.adjust_skipped_reason,
             n_fits=self.n_fits,
+            fit_seconds=self.fit_seconds,
             episodes_since_fit=self._episodes_since_fit,
             current_returns=np.asarray(self._current_returns, dtype=np.float64),
             previous_actual=np.nan if self._previous_actual is None else self._previous_actual,
@@ -461,6 +469,7 @@ class LearnedILQGCallback(MPCEpisodeCallback):
         self.n_adjust_skipped = int(data.get("n_adjust_skipped", 0))
         self.adjust_skipped_reason = str(data.get("adjust_skipped_reason", "")) or None
         self.n_fits = int(data["n_fits"])
+        self.fit_seconds = float(data.get("fit_seconds", 0.0))  # files written before it was saved: 0
         self._episodes_since_fit = int(data["episodes_since_fit"])
         self._current_returns = [float(x) for x in data["current_returns"]]
         previous = float(data["previous_actual"])
