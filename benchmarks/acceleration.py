@@ -380,11 +380,12 @@ def imagination_speed(env_id: str, n_starts: int, length: int, repeats: int) -> 
     ratio = float(np.median([(n_transitions / i) / (m * length / r) for i, r in zip(imagined, raw, strict=True)]))
     from sb3_naf.dynamics.env_steps import exact_step_function, replica_reads_state_only
 
+    replica = exact_step_function(env.unwrapped)
     if hasattr(env.unwrapped, "observation_from_state"):
         path = "batched (state functions)"
-    elif exact_step_function(env.unwrapped) is not None and replica_reads_state_only(env.unwrapped):
+    elif replica is not None and replica_reads_state_only(env.unwrapped):
         path = "the recorded state, batched replica of step (mj_step per rollout)"
-    elif exact_step_function(env.unwrapped) is not None:
+    elif replica is not None:
         path = "exact replay, batched replica of step (mj_step per rollout)"
     else:
         path = "exact replay, the env's own step per rollout"

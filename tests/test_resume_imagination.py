@@ -142,9 +142,11 @@ def test_a_callback_saved_and_loaded_keeps_its_state(tmp_path: Path) -> None:
     assert restored.rng.integers(1 << 30) == callback.rng.integers(1 << 30)
 
 
-def test_resumed_tvlg_imagination_goes_on_as_the_uninterrupted_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("starts", ["agent", "controller"])
+def test_resumed_tvlg_imagination_goes_on_as_the_uninterrupted_run(tmp_path: Path, starts: str) -> None:
     """ImR (TVLG): LearnedILQGCallback refits the TVLG model, ImaginationRolloutCallback imagines from it; both saved
-    and loaded (the TVLG fit by the former, the model's sampling stream by the latter)."""
+    and loaded (the TVLG fit by the former, the model's sampling stream by the latter). ``controller``: iLQG-0.5
+    episodes, and rollouts only from their states (controller_starts, agent_starts=False)."""
     import gymnasium as gym
 
     from sb3_naf.callbacks import LearnedILQGCallback
@@ -157,8 +159,14 @@ def test_resumed_tvlg_imagination_goes_on_as_the_uninterrupted_run(tmp_path: Pat
 
     def callbacks():
         tvlg = TVLGModel.from_env(gym.make(env_id, **env_kwargs))
-        refit = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=2, store_episodes=4)
-        return refit, ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=2)
+        if starts == "agent":
+            refit = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=2, store_episodes=4)
+            return refit, ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=2)
+        refit = LearnedILQGCallback(tvlg, ilqg_fraction=0.5, refit_every=2, store_episodes=4)
+        imagination = ImaginationRolloutCallback(
+            tvlg, rollout_length=3, n_rollouts=4, rollout_freq=2, controller_starts=refit, agent_starts=False
+        )
+        return refit, imagination
 
     def model():
         noise = NormalActionNoise(np.zeros(3), 0.3 * np.ones(3))
@@ -190,4 +198,6 @@ def test_resumed_tvlg_imagination_goes_on_as_the_uninterrupted_run(tmp_path: Pat
     loaded.learn(m, callback=[refit, imagination], reset_num_timesteps=False)
     resumed = state_of(loaded, imagination)
     assert in_place["counters"][1] > 0
+    if starts == "controller":
+        assert refit.n_mpc_episodes > 0 and imagination.n_transitions > 0
     assert_same(in_place, resumed)
