@@ -281,9 +281,14 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     eval_env = make_eval_env(experiment, seed + 20_000)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
+    reeval_episodes = int(getattr(args, "reeval_episodes", 0))
+    #: the best evaluation's policy so far (its samples, return and a copy of the parameters), re-evaluated at the end
+    best: dict[str, Any] = {"eval_mean": -np.inf}
 
     def record(model: Any, n_samples: int) -> None:
         mean, std = evaluate(model, eval_env, args.eval_episodes)
+        if reeval_episodes and mean > best["eval_mean"]:
+            best.update(samples=n_samples, eval_mean=float(mean), snapshot=policy_snapshot(model))
         rows.append(
             {
                 "samples": n_samples,
@@ -304,13 +309,82 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
 
     callbacks.append(budget_evaluation(real_samples, samples, args.eval_every, record))
     model.learn(samples, callback=callbacks)
+    fields = list(FIELDS)
+    if reeval_episodes:
+        # the run's re-evaluation, in its last row (NaN in the others): the runner carries one file per run
+        reeval = {f"reeval_{k}": v for k, v in reevaluate(experiment, model, best, seed, reeval_episodes).items()}
+        fields += list(reeval)
+        for row in rows:
+            row.update({k: float("nan") for k in reeval})
+        rows[-1].update(reeval)
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=FIELDS)
+        writer = csv.DictWriter(file, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
     os.replace(tmp, path)
     return path
+
+
+def policy_snapshot(model: Any) -> dict[str, Any]:
+    """:return: a copy of what the greedy policy's actions depend on: the policy's parameters, the normalisation"""
+    import copy
+
+    vec_normalize = model.get_vec_normalize_env()
+    return {
+        "policy": copy.deepcopy(model.policy.state_dict()),
+        "obs_rms": copy.deepcopy(vec_normalize.obs_rms) if vec_normalize is not None else None,
+    }
+
+
+def restore_policy(model: Any, snapshot: dict[str, Any]) -> None:
+    """Puts a :func:`policy_snapshot` back into ``model``."""
+    model.policy.load_state_dict(snapshot["policy"])
+    if snapshot["obs_rms"] is not None:
+        model.get_vec_normalize_env().obs_rms = snapshot["obs_rms"]
+
+
+def reevaluate(experiment: Any, model: Any, best: dict[str, Any], seed: int, n_episodes: int) -> dict[str, Any]:
+    """
+    The final policy and the best evaluation's policy, each on the same ``n_episodes`` fresh episodes (an eval env
+    seeded ``seed + 30_000``, apart from the learning evaluations' starts): issue 19's collapse rule compares a seed's
+    final return with its best, and a best picked as the largest of many 10-episode means is biased upwards by about
+    the noise of one such mean (benchmarks/results/acceleration.md). Re-evaluated, both are unbiased.
+
+    :return: ``{"episodes", "best_samples", "best_eval_mean", "best_mean", "best_se", "final_mean", "final_se",
+        "drop_mean", "drop_se"}`` (``drop``: best minus final per paired episode; se: standard errors over episodes)
+    """
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import sync_envs_normalization
+
+    def returns() -> np.ndarray:
+        env = make_eval_env(experiment, seed + 30_000)
+        if model.get_env() is not None:
+            sync_envs_normalization(model.get_env(), env)
+        episode_returns, _ = evaluate_policy(
+            model, env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True
+        )
+        env.close()
+        return np.asarray(episode_returns, dtype=np.float64)
+
+    final = returns()
+    final_snapshot = policy_snapshot(model)
+    restore_policy(model, best["snapshot"])
+    best_returns = returns()
+    restore_policy(model, final_snapshot)
+    # a vectorised eval env finishes its episodes in env order; with one env the two lists are paired by start
+    drop = best_returns - final
+    return {
+        "episodes": n_episodes,
+        "best_samples": int(best["samples"]),
+        "best_eval_mean": float(best["eval_mean"]),
+        "best_mean": float(best_returns.mean()),
+        "best_se": float(best_returns.std(ddof=1) / np.sqrt(n_episodes)),
+        "final_mean": float(final.mean()),
+        "final_se": float(final.std(ddof=1) / np.sqrt(n_episodes)),
+        "drop_mean": float(drop.mean()),
+        "drop_se": float(drop.std(ddof=1) / np.sqrt(n_episodes)),
+    }
 
 
 def imagination_speed(env_id: str, n_starts: int, length: int, repeats: int) -> dict[str, Any]:
@@ -414,6 +488,16 @@ def load_runs(run_dir: str, env_id: str, variants: list[str], seeds: list[int]) 
     return runs
 
 
+def reevaluations(seed_runs: list[list[dict]]) -> list[dict[str, float]] | None:
+    """
+    :param seed_runs: a variant's runs (:func:`load_runs`)
+    :return: each run's re-evaluation (:func:`reevaluate`, the ``reeval_`` columns of its last row), or None unless
+        every run has one
+    """
+    found = [{k[len("reeval_") :]: v for k, v in rows[-1].items() if k.startswith("reeval_")} for rows in seed_runs]
+    return found if found and all(r and np.isfinite(r.get("best_mean", np.nan)) for r in found) else None
+
+
 def first_reaching(rows: list[dict], threshold: float) -> float:
     """Real samples at the first evaluation with a return >= threshold (nan if none)."""
     return next((row["samples"] for row in rows if row["eval_mean"] >= threshold), float("nan"))
@@ -423,6 +507,15 @@ def reach_cell(episodes: np.ndarray) -> str:
     """'k/n, median e': how many seeds reached a threshold and their median episodes."""
     reached = episodes[np.isfinite(episodes)]
     return f"{len(reached)}/{len(episodes)}" + (f", median {np.median(reached):.0f}" if len(reached) else "")
+
+
+def reeval_cell(reeval: list[dict[str, Any]] | None) -> str:
+    """:return: 'best / final (drop ± se)' of each seed's re-evaluation, or '' without them"""
+    if not reeval:
+        return ""
+    return "; ".join(
+        f"{r['best_mean']:.2f} / {r['final_mean']:.2f} ({r['drop_mean']:+.2f} ± {r['drop_se']:.2f})" for r in reeval
+    )
 
 
 def within_5_percent(value: float) -> float:
@@ -447,6 +540,9 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
     # of plain NAF's seeds' best returns
     naf_bests = [max(r["eval_mean"] for r in rows) for rows in base] if base else []
     naf_spread = float(np.ptp(naf_bests)) if naf_bests else np.nan
+    # the same rule on the re-evaluated best and final policies (--reeval-episodes), where every run has them
+    naf_reeval = reevaluations(base) if base else None
+    naf_spread_reeval = float(np.ptp([r["best_mean"] for r in naf_reeval])) if naf_reeval else np.nan
     table, records = [], []
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for variant in [v for v in args.variants if v in runs]:
@@ -457,6 +553,11 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         per_step = [rows[-1]["wall_s"] / rows[-1]["samples"] for rows in seed_runs]
         finals = np.array([rows[-1]["eval_mean"] for rows in seed_runs])
         collapsed = int(np.sum(bests - finals > naf_spread)) if np.isfinite(naf_spread) else None
+        reeval = reevaluations(seed_runs)
+        drops = np.array([r["best_mean"] - r["final_mean"] for r in reeval]) if reeval else None
+        collapsed_reeval = (
+            int(np.sum(drops > naf_spread_reeval)) if drops is not None and np.isfinite(naf_spread_reeval) else None
+        )
         fit_s = [rows[-1].get("fit_s", np.nan) for rows in seed_runs]
         if ("_tvlg" in variant or "_ilqg" in variant) and not any(f > 0 for f in fit_s):
             fit_s = [np.nan]  # TVLG runs recorded before the TVLG fits were timed (they show 0): blank
@@ -478,6 +579,8 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
             "wall_ms_per_real_step": 1000 * float(np.mean(per_step)),
             "final": finals.tolist(),
             "collapsed_seeds": collapsed,
+            "reevaluation": reeval,
+            "collapsed_seeds_reevaluated": collapsed_reeval,
             "model_fit_s_per_run": float(np.mean(fit_s)),
             "imagined_per_run": float(np.mean([rows[-1]["imagined"] for rows in seed_runs])),
             "mpc_steps_per_run": float(np.mean([rows[-1]["mpc_timesteps"] for rows in seed_runs])),
@@ -493,6 +596,8 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
                 f"{bests.mean():.2f} ± {bests.std():.2f}",
                 " / ".join(f"{v:.1f}" for v in finals),
                 "" if collapsed is None else f"{collapsed}/{len(seed_runs)}",
+                reeval_cell(reeval),
+                "" if collapsed_reeval is None else f"{collapsed_reeval}/{len(seed_runs)}",
                 f"{np.nanmedian(to_own) / episode_length:.0f}",
                 f"{len(reached)}/{len(to_naf)}"
                 + (f", median {np.median(reached) / episode_length:.0f}" if len(reached) else ""),
@@ -524,6 +629,8 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
         "best return",
         "final returns",
         "collapsed seeds",
+        "re-evaluated best / final (drop ± se), per seed",
+        "collapsed seeds, re-evaluated",
         "episodes to 5% of own best (median)",
         "reached plain NAF's threshold (episodes)",
         "episodes / plain NAF's",
@@ -565,8 +672,11 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
             f"second row; 'plain NAF's threshold': within 5% of plain NAF's mean best ({naf_threshold:.2f}); "
             "'episodes / plain NAF's': the median episodes to that threshold over plain NAF's (all seeds must reach "
             "it). 'collapsed seeds': a final evaluation below the seed's own best by more than the range of plain NAF's "
-            f"best returns ({naf_spread:.2f}). Wall time: two runs shared the 2 cores; model fit time: blank for runs "
-            "recorded before it was.\n\n"
+            f"best returns ({naf_spread:.2f}). 'Re-evaluated': at the end of a run, its final policy and its best "
+            "evaluation's policy on the same fresh episodes (--reeval-episodes; an eval env seeded 30000 + seed), best "
+            "/ final and the paired drop with its standard error; the collapse rule on those values uses the range of "
+            f"plain NAF's re-evaluated bests ({naf_spread_reeval:.2f}); blank for runs recorded without it. "
+            "Wall time: two runs shared the 2 cores; model fit time: blank for runs recorded before it was.\n\n"
         )
         file.write(markdown_table(header, table) + "\n\n")
         if speed_rows:
@@ -595,6 +705,13 @@ def main() -> None:
     parser.add_argument("--threshold", type=float, default=None, help="a fixed return for an 'episodes to reach' column")
     parser.add_argument("--eval-every", type=int, default=1000)
     parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument(
+        "--reeval-episodes",
+        type=int,
+        default=100,
+        help="at the end of a run, its final and its best evaluation's policy on this many fresh episodes each "
+        "(the collapse rule's inputs; the reeval_ columns of the run CSV's last row); 0: off",
+    )
     parser.add_argument(
         "--episode-length", type=int, default=None, help="real steps per episode [the env spec's max_episode_steps]"
     )

@@ -224,6 +224,9 @@ def main() -> None:
     parser.add_argument("--tag", default="learned_models")
     parser.add_argument("--out", default=RESULTS_DIR)
     parser.add_argument("--aggregate-only", action="store_true")
+    parser.add_argument(
+        "--reeval-episodes", type=int, default=100, help="acceleration.py's: final and best policy re-evaluated; 0: off"
+    )
     parser.add_argument("--no-timing", action="store_true")
     parser.add_argument("--note", default="")
     args = parser.parse_args()
@@ -237,7 +240,10 @@ def main() -> None:
         jobs = [(env_id, variant, seed) for env_id in args.envs for variant in args.variants for seed in args.seeds]
         jobs.sort(key=lambda job: ("imr" not in job[1], "ilqg" not in job[1]))  # the slowest first
         run_args = argparse.Namespace(
-            rollout_length=args.rollout_length, eval_every=args.eval_every, eval_episodes=args.eval_episodes
+            rollout_length=args.rollout_length,
+            eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes,
+            reeval_episodes=args.reeval_episodes,
         )
         paths = [acceleration.run_path(run_dir, env_id, variant, seed) for env_id, variant, seed in jobs]
         grid = [(env_id, variant, seed, args.samples, run_args) for env_id, variant, seed in jobs]
