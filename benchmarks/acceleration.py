@@ -104,6 +104,7 @@ VARIANTS = (
     "naf_imr_ensemble_known_mean_tau_l3_fresh",
     "naf_imr_ensemble_known_mean_tau_l3_from4000",
     "naf_imr_ensemble_known_mean_tau_l3_dis0.05",
+    "naf_imr_ensemble_known_mean_tau_l5_dis0.05",
     # TVLG rollouts cut where they leave the fitted data (TVLGModel.disagreement, benchmarks/results/tvlg_fit_Peg-v0.md),
     # with the mean prediction (_mean: TVLGModel(imagination_noise=False))
     "naf_imr_tvlg_mean_tau_l3",
@@ -156,6 +157,8 @@ LABELS = {
     "naf_imr_ensemble_known_mean_tau_l3_from4000": "NAF + ImR (ensemble mean, known reward, l = 3, from 4000 real steps), "
     "target rate per real step",
     "naf_imr_ensemble_known_mean_tau_l3_dis0.05": "NAF + ImR (ensemble mean, known reward, l = 3, rollouts cut where the "
+    "elites disagree by more than 0.05), target rate per real step",
+    "naf_imr_ensemble_known_mean_tau_l5_dis0.05": "NAF + ImR (ensemble mean, known reward, l = 5, rollouts cut where the "
     "elites disagree by more than 0.05), target rate per real step",
     "naf_imr_tvlg_mean_tau_l3": "NAF + ImR (TVLG mean, l = 3), target rate per real step",
     "naf_imr_tvlg_mean_tau_l3_dis1.5": "NAF + ImR (TVLG mean, l = 3, rollouts cut at input distance 1.5), target rate "
