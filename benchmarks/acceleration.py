@@ -31,7 +31,9 @@ Variants (``--variants``):
   (``ImaginationRolloutCallback(controller_starts=..., agent_starts=False)``), ``_fitexp``: KL-iLQG on the quadratic
   reward fit, imagination on the env's reward (``TVLGModel(expansion_reward="fit")``)
 
-Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env).
+Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env),
+and at its end re-evaluates its final policy and its best evaluation's policy on the same ``--reeval-episodes`` fresh
+episodes (the collapse rule's inputs: a best picked as the largest of many 10-episode means is biased upwards).
 Table 2's form: best evaluation return and the real episodes needed to come within 5% of that best value; also the
 episodes to plain NAF's threshold (within 5% of plain NAF's mean best) and their ratio to plain NAF's. Speed, in
 the same run: imagined transitions per second with the true model against raw ``mujoco.rollout`` of the same states
