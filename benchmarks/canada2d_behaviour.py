@@ -137,31 +137,47 @@ def train(args: argparse.Namespace, seeds: list[int]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
 
+    def greedy_action(observation: np.ndarray) -> np.ndarray:
+        """mu(x) in env units, the observation normalised first where the zoo entry has ``normalize``"""
+        vec_normalize = model.get_vec_normalize_env()
+        if vec_normalize is not None:
+            observation = vec_normalize.normalize_obs(observation)
+        return model.predict(observation, deterministic=True)[0]
+
     class Recorder(BaseCallback):
         """Summarises each training episode (one env) and evaluates the greedy policy every ``eval_every`` steps."""
 
         def _on_training_start(self) -> None:
             self.window: list[dict[str, float]] = []
             # the first episode's reset observation (learn() has reset the env; resetting it again here would not)
-            self.observations = [np.array(self.model._last_obs)[0]]  # type: ignore[index]
+            vec_normalize = self.model.get_vec_normalize_env()
+            last = self.model._last_original_obs if vec_normalize is not None else self.model._last_obs  # type: ignore[attr-defined]
+            self.observations = [np.array(last)[0]]
             self.rewards: list[float] = []
             self.successes: list[bool] = []
 
         def _on_step(self) -> bool:
             info = self.locals["infos"][0]
             done = bool(self.locals["dones"][0])
-            # SB3 puts the terminal observation of a finished episode in info (new_obs is the next reset's)
-            self.observations.append(info["terminal_observation"] if done else self.locals["new_obs"][0])
-            self.rewards.append(float(self.locals["rewards"][0]))
+            # SB3 puts the terminal observation of a finished episode in info (new_obs is the next reset's); with
+            # VecNormalize both are normalised, so the raw ones are read from the wrapper
+            vec_normalize = self.model.get_vec_normalize_env()
+            new_obs = self.locals["new_obs"][0] if vec_normalize is None else vec_normalize.get_original_obs()[0]
+            terminal = info.get("terminal_observation")
+            if done and vec_normalize is not None:
+                terminal = vec_normalize.unnormalize_obs(terminal)
+            self.observations.append(terminal if done else new_obs)
+            reward = self.locals["rewards"] if vec_normalize is None else vec_normalize.get_original_reward()
+            self.rewards.append(float(reward[0]))
             self.successes.append(bool(info.get("is_success", False)))
             if done:
                 self.window.append(
                     episode_stats(np.array(self.observations), np.array(self.rewards), np.array(self.successes))
                 )
-                self.observations = [self.locals["new_obs"][0]]
+                self.observations = [new_obs]
                 self.rewards, self.successes = [], []
             if self.num_timesteps % args.eval_every == 0:
-                greedy = run_policy(eval_env, lambda o: model.predict(o, deterministic=True)[0], seeds)
+                greedy = run_policy(eval_env, greedy_action, seeds)
                 row = {"timesteps": self.num_timesteps, "wall_s": time.perf_counter() - start}
                 row.update({f"train_{k}": v for k, v in mean_stats(self.window).items()})
                 row.update({f"greedy_{k}": v for k, v in mean_stats(greedy).items()})
