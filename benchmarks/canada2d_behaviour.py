@@ -171,6 +171,9 @@ def train(args: argparse.Namespace, seeds: list[int]) -> list[dict[str, Any]]:
             self.rewards.append(float(reward[0]))
             self.successes.append(bool(info.get("is_success", False)))
             if done:
+                # the recorded rewards are the raw ones: their sum is the Monitor's episode return
+                if "episode" in info and not np.isclose(sum(self.rewards), info["episode"]["r"], atol=1e-3):
+                    raise RuntimeError(f"recorded return {sum(self.rewards)} != Monitor's {info['episode']['r']}")
                 self.window.append(
                     episode_stats(np.array(self.observations), np.array(self.rewards), np.array(self.successes))
                 )
