@@ -77,3 +77,38 @@ def test_mbpo_task_settings_are_mbpos_per_task_configs() -> None:
     hopper = mbpo_task_kwargs("Hopper-v5")
     assert hopper["gradient_steps"] == 20 and [hopper["rollout_length"](t) for t in (0, 60_000, 10**6)] == [1, 8, 15]
     assert mbpo_task_kwargs("Walker2d-v5") == {}
+
+
+def test_naf_imagination_builds_the_measured_ensemble_configuration_and_imagines() -> None:
+    from sb3_naf.callbacks import naf_imagination
+
+    model, callback = naf_imagination(
+        "Reacher-v5",
+        ensemble_kwargs={"n_members": 3, "n_elites": 2, "hidden_sizes": (16,)},
+        callback_kwargs={"model_train_freq": 60},
+        seed=0,
+        learning_starts=60,
+        batch_size=16,
+        policy_kwargs={"net_arch": [16]},
+    )
+    assert isinstance(model, NAF) and model.gradient_steps == 1
+    schedule = model.replay_buffer.schedule
+    assert schedule.imagined_per_real == 3 and schedule.spread_tau and model.tau == pytest.approx(0.005)
+    ensemble = callback.dynamics
+    assert isinstance(ensemble, EnsembleModel) and ensemble.deterministic and ensemble.reward_source == "known"
+    assert callback.rollout_length == callback.n_rollouts == callback.rollout_freq == 3
+    assert callback.max_disagreement == 0.05
+    model.learn(150, callback=callback)
+    assert callback.n_model_fits >= 1 and callback.n_transitions > 0 and schedule.n_imagined_sampled > 0
+
+
+def test_naf_imagination_on_the_true_model_and_on_an_env_without_a_known_reward() -> None:
+    from sb3_naf.callbacks import naf_imagination
+
+    model, callback = naf_imagination("Reacher-v5", dynamics="true", seed=0)
+    assert callback.dynamics_arg == "true" and callback.rollout_length == 10 and callback.max_disagreement is None
+    assert model.replay_buffer.schedule.imagined_per_real == 10
+    _, learned = naf_imagination("Pendulum-v1", ensemble_kwargs={"hidden_sizes": (8,)}, seed=0)
+    assert learned.dynamics.reward_source is None  # Pendulum's reward is not a function of its observations here
+    with pytest.raises(ValueError, match="dynamics"):
+        naf_imagination("Reacher-v5", dynamics="tvlg")

@@ -4,7 +4,7 @@ data."""
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
 from sb3_naf.callbacks.learned_models import LearnedILQGCallback, TimeIndexedController
 from sb3_naf.callbacks.mpc_episodes import MPCEpisodeCallback, default_mpc_factory
-from sb3_naf.callbacks.recipes import MBPO_TASKS, mbpo, mbpo_rollout_length, mbpo_task_kwargs
+from sb3_naf.callbacks.recipes import MBPO_TASKS, mbpo, mbpo_rollout_length, mbpo_task_kwargs, naf_imagination
 
 __all__ = [
     "MBPO_TASKS",
@@ -16,4 +16,5 @@ __all__ = [
     "mbpo",
     "mbpo_rollout_length",
     "mbpo_task_kwargs",
+    "naf_imagination",
 ]

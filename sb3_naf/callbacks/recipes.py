@@ -1,7 +1,8 @@
 """
-Published recipes as ready configurations: MBPO (Janner, Fu, Zhang, Levine, NeurIPS 2019, "When to Trust Your
-Model") on this package's parts, so NAF + ImR can be compared with the public anchor of model-based acceleration that
-works. Each default is MBPO's (its ``examples/config`` for the MuJoCo tasks) unless tagged otherwise.
+Ready configurations: MBPO (Janner, Fu, Zhang, Levine, NeurIPS 2019, "When to Trust Your Model") on this package's
+parts, so NAF + ImR can be compared with the public anchor of model-based acceleration that works (each default
+MBPO's, its ``examples/config`` for the MuJoCo tasks, unless tagged otherwise), and NAF + ImR (the paper's
+Algorithm 2) with a learned ensemble in the configuration that measured faster than plain NAF (:func:`naf_imagination`).
 """
 
 from collections.abc import Callable
@@ -14,7 +15,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
 from sb3_naf.common.buffers import mbpo_schedule
+from sb3_naf.dynamics.base import DynamicsModel, LearnedDynamicsModel
 from sb3_naf.dynamics.ensemble import EnsembleModel
+from sb3_naf.dynamics.rewards import observation_reward_fn
 
 
 def mbpo_rollout_length(
@@ -132,5 +135,86 @@ def mbpo(
     ensemble = EnsembleModel.from_env(train_env, **(ensemble_kwargs or {}))
     callback = ImaginationRolloutCallback(
         ensemble, rollout_length=length, n_rollouts=n_rollouts, rollout_freq=1, model_train_freq=model_train_freq
+    )
+    return model, callback
+
+
+def naf_imagination(
+    env: gym.Env | VecEnv | str,
+    dynamics: str | DynamicsModel = "ensemble",
+    rollout_length: int | None = None,
+    updates_per_step: int = 1,
+    tau: float | None = 0.005,
+    max_disagreement: float | None = 0.05,
+    known_reward: bool = True,
+    ensemble_kwargs: dict[str, Any] | None = None,
+    callback_kwargs: dict[str, Any] | None = None,
+    algorithm: type[OffPolicyAlgorithm] | None = None,
+    seed: int | None = None,
+    **algorithm_kwargs: Any,
+) -> tuple[OffPolicyAlgorithm, ImaginationRolloutCallback]:
+    """
+    NAF with imagination rollouts (the paper's Algorithm 2) and its callback: ``model, callback =
+    naf_imagination("Reacher-v5"); model.learn(n, callback=callback)``. Every l real steps, l rollouts of l steps from
+    the last 5 real episodes; per real step I updates on real and I * l on imagined minibatches.
+
+    With ``dynamics="ensemble"`` (a robot's case: no simulator) the defaults are the measured configuration that
+    reached plain NAF's threshold in 0.67x its real episodes on Reacher-v5 (benchmarks/results/acceleration.md, row
+    ``naf_imr_ensemble_known_mean_tau_l3_dis0.05``, 3 seeds at 16k steps), where the paper's l = 10 and a sampled,
+    unguarded ensemble fell below plain NAF: the elites' mean prediction, the env's known reward where its
+    observations determine it, l = 3, each rollout cut before its first step where the elites disagree by more than
+    ``max_disagreement``, and the target network's rate spread over each real step's updates (``tau``).
+
+    :param env: the env (id, ``gym.Env`` or VecEnv)
+    :param dynamics: ``"ensemble"`` (an :class:`~sb3_naf.dynamics.EnsembleModel` refitted on the real buffer every
+        1000 steps), ``"true"`` (the simulator: :class:`~sb3_naf.dynamics.MujocoModel`) or a
+        :class:`~sb3_naf.dynamics.DynamicsModel`
+    :param rollout_length: l; None: 3 for a learned model [sb3_naf: measured], 10 for ``"true"`` [paper: 10 on
+        reacher and canada2d]
+    :param updates_per_step: I [paper: 5; sb3_naf: 1, the benchmarks' and SB3's one update per step]
+    :param tau: the target rate per update without imagination, spread over the 1 + l updates of a real step
+        (:func:`~sb3_naf.common.buffers.paper_schedule`); None: the algorithm's own ``tau`` after every update (the
+        paper's form)
+    :param max_disagreement: for a model with a ``disagreement`` (the ensemble): a rollout ends before its first step
+        whose elites disagree by more than this, in units of the fitted targets' std [sb3_naf: 0.05, measured on
+        Reacher-v5]; None: no cut. Ignored (None) for a model without ``disagreement`` (the simulator)
+    :param known_reward: the ensemble's predicted steps take the env's reward on observations where the package knows
+        it (:func:`~sb3_naf.dynamics.rewards.observation_reward_fn`), else its learned reward [MBPO: learned]
+    :param ensemble_kwargs: more :class:`~sb3_naf.dynamics.EnsembleModel` arguments (``deterministic`` defaults to
+        True here: the elites' mean [sb3_naf: measured]; MBPO samples a random elite)
+    :param callback_kwargs: more :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` arguments
+    :param algorithm: the off-policy algorithm (default :class:`~sb3_naf.NAF`; TD3, SAC and DDPG work too)
+    :param seed: the algorithm's seed (the callback and an unseeded ensemble derive theirs from it)
+    :param algorithm_kwargs: more arguments of ``algorithm``
+    :return: the algorithm and the callback
+    """
+    from sb3_naf.common.buffers import paper_schedule
+    from sb3_naf.naf import NAF
+
+    if isinstance(dynamics, str) and dynamics not in ("ensemble", "true"):
+        raise ValueError(f"dynamics must be 'ensemble', 'true' or a DynamicsModel, got {dynamics!r}")
+    length = rollout_length if rollout_length is not None else 10 if dynamics == "true" else 3
+    model = (algorithm or NAF)(
+        "MlpPolicy", env, seed=seed, **paper_schedule(updates_per_step, length, tau=tau), **algorithm_kwargs
+    )
+    train_env = model.get_env()
+    assert train_env is not None
+    model_arg: str | DynamicsModel = dynamics
+    if dynamics == "ensemble":
+        kwargs = {"deterministic": True, **(ensemble_kwargs or {})}
+        spec = train_env.get_attr("spec")[0]
+        if known_reward and "reward_fn" not in kwargs and spec is not None and observation_reward_fn(spec.id) is not None:
+            kwargs["reward_fn"] = "known"
+        model_arg = EnsembleModel.from_env(train_env, **kwargs)
+    # the callback's own rule (imagination_checks.check_dynamics): a learned model that overrides disagreement
+    has_disagreement = isinstance(model_arg, LearnedDynamicsModel) and (
+        type(model_arg).disagreement is not LearnedDynamicsModel.disagreement
+    )
+    callback = ImaginationRolloutCallback(
+        model_arg,
+        rollout_length=length,
+        n_rollouts=length,
+        rollout_freq=length,
+        **{"max_disagreement": max_disagreement if has_disagreement else None, **(callback_kwargs or {})},
     )
     return model, callback
