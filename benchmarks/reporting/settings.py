@@ -125,5 +125,14 @@ EXTRA_DESCRIPTIONS = (
     ("model_error_*", "a learned model's imagined rollouts against the true simulator, and the Bellman targets"),
     ("learned_models_*", "the paper's Table 2 form with learned local models on one env"),
     ("canada2d_noise", "plain NAF on Canada2d at the paper's 200k steps with Gaussian noise 0.1 (one seed)"),
+    ("canada2d_bn", "plain NAF on Canada2d with batch normalisation, the paper's Table 2 setting (one seed)"),
+    (
+        "canada2d_behaviour*",
+        "what plain NAF's training episodes and greedy policy do on Canada2d (strikes, touches, distances)",
+    ),
+    (
+        "acceleration_reeval",
+        "Reacher-v5's plain NAF and NN-ensemble rows rerun with the best and final policies re-evaluated",
+    ),
     ("tvlg_fit_*", "the TVLG fit's held-out open-loop error on plain NAF's episodes, by fit variant and input distance"),
 )
