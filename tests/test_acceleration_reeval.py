@@ -12,9 +12,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import acceleration  # noqa: E402
+import acceleration
 
-from sb3_naf import NAF  # noqa: E402
+from sb3_naf import NAF
 
 
 class _Experiment:
@@ -57,7 +57,7 @@ def test_reevaluate_scores_the_best_snapshot_and_the_final_policy_on_the_same_st
 def test_collapse_columns_come_from_the_last_row_of_every_run() -> None:
     def run(best: float, final: float) -> list[dict]:
         rows = [{"eval_mean": -5.0, "reeval_best_mean": math.nan, "reeval_final_mean": math.nan}]
-        return rows + [{"eval_mean": -4.0, "reeval_best_mean": best, "reeval_final_mean": final}]
+        return [*rows, {"eval_mean": -4.0, "reeval_best_mean": best, "reeval_final_mean": final}]
 
     found = acceleration.reevaluations([run(-3.0, -3.5), run(-2.0, -2.0)])
     assert found == [{"best_mean": -3.0, "final_mean": -3.5}, {"best_mean": -2.0, "final_mean": -2.0}]

@@ -93,10 +93,10 @@ def test_naf_imagination_builds_the_measured_ensemble_configuration_and_imagines
     )
     assert isinstance(model, NAF) and model.gradient_steps == 1
     schedule = model.replay_buffer.schedule
-    assert schedule.imagined_per_real == 3 and schedule.spread_tau and model.tau == pytest.approx(0.005)
+    assert schedule.imagined_per_real == 5 and schedule.spread_tau and model.tau == pytest.approx(0.005)
     ensemble = callback.dynamics
     assert isinstance(ensemble, EnsembleModel) and ensemble.deterministic and ensemble.reward_source == "known"
-    assert callback.rollout_length == callback.n_rollouts == callback.rollout_freq == 3
+    assert callback.rollout_length == callback.n_rollouts == callback.rollout_freq == 5
     assert callback.max_disagreement == 0.05
     model.learn(150, callback=callback)
     assert callback.n_model_fits >= 1 and callback.n_transitions > 0 and schedule.n_imagined_sampled > 0

@@ -159,18 +159,20 @@ def naf_imagination(
     the last 5 real episodes; per real step I updates on real and I * l on imagined minibatches.
 
     With ``dynamics="ensemble"`` (a robot's case: no simulator) the defaults are the measured configuration that
-    reached plain NAF's threshold in 0.67x its real episodes on Reacher-v5 (benchmarks/results/acceleration.md, row
-    ``naf_imr_ensemble_known_mean_tau_l3_dis0.05``, 3 seeds at 16k steps), where the paper's l = 10 and a sampled,
-    unguarded ensemble fell below plain NAF: the elites' mean prediction, the env's known reward where its
-    observations determine it, l = 3, each rollout cut before its first step where the elites disagree by more than
-    ``max_disagreement``, and the target network's rate spread over each real step's updates (``tau``).
+    reached plain NAF's threshold on all 3 seeds of Reacher-v5 in 0.52x its real episodes (240 against 460; no seed
+    collapsed with its best and final policies re-evaluated: benchmarks/results/acceleration_reeval.md, row
+    ``naf_imr_ensemble_known_mean_tau_l5_dis0.05``, 16k steps), where the paper's l = 10 with a sampled, unguarded
+    ensemble fell below plain NAF: the elites' mean prediction, the env's known reward where its observations
+    determine it, l = 5 (Algorithm 2's length on the paper's gripper and cheetah), each rollout cut before its first
+    step where the elites disagree by more than ``max_disagreement``, and the target network's rate spread over each
+    real step's updates (``tau``).
 
     :param env: the env (id, ``gym.Env`` or VecEnv)
     :param dynamics: ``"ensemble"`` (an :class:`~sb3_naf.dynamics.EnsembleModel` refitted on the real buffer every
         1000 steps), ``"true"`` (the simulator: :class:`~sb3_naf.dynamics.MujocoModel`) or a
         :class:`~sb3_naf.dynamics.DynamicsModel`
-    :param rollout_length: l; None: 3 for a learned model [sb3_naf: measured], 10 for ``"true"`` [paper: 10 on
-        reacher and canada2d]
+    :param rollout_length: l; None: 5 for a learned model [paper: 5 on gripper and cheetah; sb3_naf: measured, l = 3
+        reached the threshold on 2 of 3 seeds], 10 for ``"true"`` [paper: 10 on reacher and canada2d]
     :param updates_per_step: I [paper: 5; sb3_naf: 1, the benchmarks' and SB3's one update per step]
     :param tau: the target rate per update without imagination, spread over the 1 + l updates of a real step
         (:func:`~sb3_naf.common.buffers.paper_schedule`); None: the algorithm's own ``tau`` after every update (the
@@ -193,7 +195,7 @@ def naf_imagination(
 
     if isinstance(dynamics, str) and dynamics not in ("ensemble", "true"):
         raise ValueError(f"dynamics must be 'ensemble', 'true' or a DynamicsModel, got {dynamics!r}")
-    length = rollout_length if rollout_length is not None else 10 if dynamics == "true" else 3
+    length = rollout_length if rollout_length is not None else 10 if dynamics == "true" else 5
     model = (algorithm or NAF)(
         "MlpPolicy", env, seed=seed, **paper_schedule(updates_per_step, length, tau=tau), **algorithm_kwargs
     )
