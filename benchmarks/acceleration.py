@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import RESULTS_DIR, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
+from common import RESULTS_DIR, benchmark_mpc_factory, budget_evaluation, markdown_table, meta_markdown, metadata, write_json
 from learning import build_experiment, evaluate, make_eval_env
 from runner import add_arguments as add_runner_arguments
 from runner import run_grid
@@ -222,7 +222,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     import gymnasium as gym
     import torch as th
 
-    from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback, MPCEpisodeCallback, default_mpc_factory
+    from sb3_naf.callbacks import ImaginationRolloutCallback, LearnedILQGCallback, MPCEpisodeCallback
     from sb3_naf.common.buffers import paper_schedule
     from sb3_naf.dynamics import EnsembleModel, TVLGModel
 
@@ -254,11 +254,7 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
         mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=10)
         callbacks.append(mpc)
     if fraction > 0:
-        # benchmarks/mpc_mixing.py's controller: H = 20, one iLQG iteration per step, forward differences
-        factory = default_mpc_factory(
-            horizon=20, iterations=1, ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"
-        )
-        mpc = MPCEpisodeCallback(fraction, factory)
+        mpc = MPCEpisodeCallback(fraction, benchmark_mpc_factory())
         callbacks.append(mpc)
     imagination = None
     if dynamics is not None:

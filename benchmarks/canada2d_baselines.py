@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from common import RESULTS_DIR, benchmark_mpc_factory, markdown_table, meta_markdown, metadata, write_json
 
 ENV_ID = "sb3_naf/Canada2d-v0"
 POLICIES = ("zero", "normal0.1", "normal0.3", "scripted", "mpc")
@@ -65,8 +65,6 @@ def fixed_policy(policy: str, episodes: int, seed: int) -> list[dict[str, Any]]:
     """:return: one record per episode (env seeds seed, seed + 1, ...) of ``policy``"""
     import gymnasium as gym
 
-    from sb3_naf.callbacks import default_mpc_factory
-
     env = gym.make(ENV_ID)
     base: Any = env.unwrapped
     controller: Any = None
@@ -74,10 +72,7 @@ def fixed_policy(policy: str, episodes: int, seed: int) -> list[dict[str, Any]]:
         controller = base.make_scripted_controller()
     elif policy == "mpc":
         # benchmarks/acceleration.py's MPC-x controller (= benchmarks/mpc.py's make_mpc with its defaults)
-        factory = default_mpc_factory(
-            horizon=20, iterations=1, ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"
-        )
-        controller = factory(env)
+        controller = benchmark_mpc_factory()(env)
     rng = np.random.default_rng(seed)
     records = []
     for episode in range(episodes):

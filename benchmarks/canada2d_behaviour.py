@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import RESULTS_DIR, markdown_table, meta_markdown, metadata, write_json
+from common import RESULTS_DIR, benchmark_mpc_factory, markdown_table, meta_markdown, metadata, write_json
 
 ENV_ID = "sb3_naf/Canada2d-v0"
 #: observation slices of Canada2dEnv: blade xy, puck xy, target xy
@@ -98,8 +98,6 @@ def references(seeds: list[int], mpc_episodes: int) -> dict[str, dict[str, float
     """:return: :func:`mean_stats` of the fixed policies on ``seeds`` (MPC: the first ``mpc_episodes``)"""
     import gymnasium as gym
 
-    from sb3_naf.callbacks import default_mpc_factory
-
     env = gym.make(ENV_ID)
     rng = np.random.default_rng(0)
     out = {
@@ -111,10 +109,7 @@ def references(seeds: list[int], mpc_episodes: int) -> dict[str, dict[str, float
     scripted = env.unwrapped.make_scripted_controller()  # type: ignore[attr-defined]
     out["scripted controller"] = mean_stats(run_policy(env, scripted, seeds, scripted.reset))
     if mpc_episodes:
-        # benchmarks/acceleration.py's MPC-x controller: H = 20, one iLQG iteration per step, forward differences
-        mpc = default_mpc_factory(
-            horizon=20, iterations=1, ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"
-        )(env)
+        mpc = benchmark_mpc_factory()(env)  # benchmarks/acceleration.py's MPC-x controller
         out["MPC, true model (H = 20, 1 iteration)"] = mean_stats(
             run_policy(env, lambda o: mpc.predict(o)[0], seeds[:mpc_episodes], mpc.reset)
         )

@@ -109,3 +109,19 @@ def budget_evaluation(samples: Any, budget: int, eval_every: int, record: Any) -
             self._check()
 
     return BudgetEvaluation()
+
+
+def benchmark_mpc_factory() -> Any:
+    """
+    The benchmarks' MPC controller on the true model (the MPC-x rows, ``canada2d_*``, ``mpc.py``'s defaults): H = 20,
+    one iLQG iteration per control step, 5 line-search steps, forward differences.
+
+    :return: ``env -> controller`` (:func:`sb3_naf.callbacks.default_mpc_factory`)
+    """
+    import numpy as np
+
+    from sb3_naf.callbacks import default_mpc_factory
+
+    return default_mpc_factory(
+        horizon=20, iterations=1, ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"
+    )

@@ -145,7 +145,7 @@ DIFFERENCES: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
         "(DESIGN.md's summary: 1-3 iLQG iterations per control step).",
         (
             ("sb3_naf/control/ilqg.py", "10 ** np.linspace(0, -3, 11)"),
-            ("benchmarks/acceleration.py", 'ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"'),
+            ("benchmarks/common.py", 'ilqg_kwargs={"alphas": 10 ** np.linspace(0, -3, 5)}, fd_method="forward"'),
         ),
     ),
     (

@@ -105,6 +105,13 @@ def check_env(env: VecEnv) -> None:
             )
 
 
+def measures_disagreement(dynamics: Any) -> bool:
+    """:return: whether ``dynamics`` is a learned model that overrides ``disagreement`` (what ``max_disagreement`` needs)"""
+    return isinstance(dynamics, LearnedDynamicsModel) and (
+        type(dynamics).disagreement is not LearnedDynamicsModel.disagreement
+    )
+
+
 def check_dynamics(
     dynamics: DynamicsModel, env: Any, max_validation_error: float | None, max_disagreement: float | None
 ) -> None:
@@ -128,9 +135,7 @@ def check_dynamics(
             "max_validation_error checks a model the callback refits on the replay buffer (a BufferFittedModel such "
             f"as EnsembleModel), got {dynamics!r}"
         )
-    if max_disagreement is not None and (
-        not isinstance(dynamics, LearnedDynamicsModel) or type(dynamics).disagreement is LearnedDynamicsModel.disagreement
-    ):
+    if max_disagreement is not None and not measures_disagreement(dynamics):
         raise ValueError(
             "max_disagreement needs a model that measures its disagreement (an EnsembleModel or a TVLGModel), "
             f"got {dynamics!r}"

@@ -14,8 +14,9 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_naf.callbacks.imagination import ImaginationRolloutCallback
+from sb3_naf.callbacks.imagination_checks import measures_disagreement
 from sb3_naf.common.buffers import mbpo_schedule
-from sb3_naf.dynamics.base import DynamicsModel, LearnedDynamicsModel
+from sb3_naf.dynamics.base import DynamicsModel
 from sb3_naf.dynamics.ensemble import EnsembleModel
 from sb3_naf.dynamics.rewards import observation_reward_fn
 
@@ -208,10 +209,7 @@ def naf_imagination(
         if known_reward and "reward_fn" not in kwargs and spec is not None and observation_reward_fn(spec.id) is not None:
             kwargs["reward_fn"] = "known"
         model_arg = EnsembleModel.from_env(train_env, **kwargs)
-    # the callback's own rule (imagination_checks.check_dynamics): a learned model that overrides disagreement
-    has_disagreement = isinstance(model_arg, LearnedDynamicsModel) and (
-        type(model_arg).disagreement is not LearnedDynamicsModel.disagreement
-    )
+    has_disagreement = measures_disagreement(model_arg)
     callback = ImaginationRolloutCallback(
         model_arg,
         rollout_length=length,
