@@ -174,6 +174,45 @@ def test_max_disagreement_cuts_tvlg_rollouts_where_they_leave_the_fitted_data() 
     assert run(1e9).n_transitions == free.n_transitions
 
 
+def test_anchored_imagination_gets_each_start_s_recorded_continuation() -> None:
+    """A model with uses_reference_trajectory gets, with each start, its episode's next observations and the actions
+    between (env units) as the real buffer holds them, NaN past what is recorded: an episode's last observation (its
+    terminal one is no start) and the steps of the episode in progress not taken yet. On the (noise-free, linear)
+    test env the anchored rollouts then follow the env's own step."""
+    env = gym.make(LINEAR_QUADRATIC_ID)
+    model = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small(), **paper_schedule(1, 3))
+    tvlg = TVLGModel.from_env(env, anchored_imagination=True, **NO_TERMINATIONS)
+    learned = LearnedILQGCallback(tvlg, ilqg_fraction=0.0, refit_every=3)
+    imagination = ImaginationRolloutCallback(tvlg, rollout_length=3, n_rollouts=4, rollout_freq=5, recent_episodes=2)
+    model.learn(130, callback=[learned, imagination])  # 6 episodes of 20 steps and 10 steps of the 7th
+    assert imagination.n_transitions > 0
+    buffer, horizon, length = model.replay_buffer, 20, 4
+    starts = imagination.sample_starts(300, length)
+    assert starts.reference_observations.shape == (300, length + 1, 2) and starts.reference_actions.shape == (300, length, 1)
+    np.testing.assert_array_equal(starts.reference_observations[:, 0], starts.observations)
+    real_obs = buffer.observations[: buffer.size(), 0]
+    for i in range(300):
+        t = int(starts.time_steps[i])
+        rows = np.flatnonzero(np.all(real_obs == starts.observations[i], axis=1) & (np.arange(buffer.size()) % horizon == t))
+        assert len(rows) == 1 or (len(rows) == 0 and t == 10)  # (the in-progress episode's last observation: no row yet)
+        recorded = 0 if len(rows) == 0 else min(length, horizon - 1 - t, buffer.size() - rows[0])
+        for j in range(1, length + 1):
+            if j <= recorded:
+                r = rows[0] + j - 1
+                np.testing.assert_array_equal(starts.reference_observations[i, j], buffer.next_observations[r, 0])
+                np.testing.assert_allclose(starts.reference_actions[i, j - 1], 2.0 * buffer.actions[r, 0], atol=1e-6)
+            else:
+                assert (
+                    np.isnan(starts.reference_observations[i, j]).all() and np.isnan(starts.reference_actions[i, j - 1]).all()
+                )
+    # The anchored rollouts on the refitted model follow the env: x' = A x + B u (no state bound reached here).
+    unwrapped = env.unwrapped
+    n = buffer.imagined_size()
+    obs, actions = buffer.imagined_observations[:n].astype(np.float64), 2.0 * buffer.imagined_actions[:n].astype(np.float64)
+    expected = obs @ unwrapped.a.T + actions @ unwrapped.b.T
+    np.testing.assert_allclose(buffer.imagined_next_observations[:n], expected, atol=0.05)
+
+
 def test_a_widely_varying_start_warns_and_a_fixed_one_does_not() -> None:
     fixed = NAF("MlpPolicy", LINEAR_QUADRATIC_ID, seed=0, **small())
     with warnings.catch_warnings(record=True) as caught:

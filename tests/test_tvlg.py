@@ -3,6 +3,7 @@ standard errors), the NIW prior makes fits from fewer episodes than dimensions u
 masked exactly, the DynamicsModel view (step, linearize, reward expansion, imagination) is consistent with the fitted
 arrays, and the store and the model save and load exactly."""
 
+import copy
 import warnings
 
 import gymnasium as gym
@@ -546,6 +547,90 @@ def test_imagination_noise_is_seeded_and_the_mean_without_it(fitted) -> None:
         np.testing.assert_allclose(out.rewards[:, k], result.rewards, atol=1e-12)
         states = result.next_states
     assert out.valid.all()
+
+
+def anchored_starts(obs: np.ndarray, act: np.ndarray, times: np.ndarray, length: int) -> ImaginationStarts:
+    """Starts at ``times`` of the episodes ``obs`` (n, T + 1, dx) / ``act`` (n, T, du), each with its recorded
+    continuation of ``length`` steps (NaN past the episode's end), as ImaginationRolloutCallback supplies them."""
+    n, horizon = act.shape[:2]
+    reference_obs, reference_act = np.full((n, length + 1, DX), np.nan), np.full((n, length, DU), np.nan)
+    for i, t in enumerate(times):
+        steps = min(length, horizon - t)
+        reference_obs[i, : steps + 1], reference_act[i, :steps] = obs[i, t : t + steps + 1], act[i, t : t + steps]
+    return ImaginationStarts(
+        obs[np.arange(n), times], times, reference_observations=reference_obs, reference_actions=reference_act
+    )
+
+
+def test_anchored_imagination_is_the_real_trajectory_plus_the_linear_deviation(fitted) -> None:
+    """x_{t+k+1} = x^real_{t+k+1} + A_t (x - x^real_{t+k}) + B_t (u - u^real_{t+k}): on a model whose (A_t, B_t) are
+    the true system's, the anchored rollout is the true system under the policy with the recorded noise (whatever the
+    model's offsets f_t, which never enter), and a policy that replays the recorded actions gives the recorded
+    trajectory back on any fit."""
+    model, system = fitted[0], fitted[1]
+    rng = np.random.default_rng(21)
+    T, length = model.horizon, 4
+    obs, act = rollouts(system, 5, rng)  # fresh episodes of the true system, with its noise
+    noise = obs[:, 1:] - np.einsum("tij,ntj->nti", system["A"], obs[:, :-1])
+    noise -= np.einsum("tij,ntj->nti", system["B"], act) + system["c"]
+    times = np.array([0, 2, 5, T - 2, 3])
+    starts = anchored_starts(obs, act, times, length)
+    truth = copy.deepcopy(model)
+    truth.anchored_imagination, truth.F = True, true_F(system)
+    truth.f = truth.f + 5.0  # a wrong offset changes nothing
+    assert truth.uses_reference_trajectory and not model.uses_reference_trajectory
+    out = truth.imagine(starts, policy, length)
+    np.testing.assert_array_equal(out.valid.sum(axis=1), [4, 4, 4, 2, 4])  # the horizon, 2 steps after T - 2
+    for i, t in enumerate(times):
+        x = obs[i, t]
+        for k in range(out.valid[i].sum()):
+            u = policy(x[None], np.array([i]))[0]
+            np.testing.assert_allclose(out.actions[i, k], u, atol=1e-12)
+            x = system["A"][t + k] @ x + system["B"][t + k] @ u + system["c"][t + k] + noise[i, t + k]
+            np.testing.assert_allclose(out.next_observations[i, k], x, atol=1e-10)
+    # Rewards: the reward model at (x, u, x'); no sample of Sigma_t is added (the recorded trajectory has the noise).
+    rows = out.valid
+    steps = (times[:, None] + np.arange(length)[None])[rows]
+    states = truth.states_from_observations(out.observations[rows], steps)
+    next_states = truth.states_from_observations(out.next_observations[rows], steps + 1)
+    np.testing.assert_allclose(out.rewards[rows], truth.reward(states, out.actions[rows], next_states))
+    truth.seed(99)
+    for a, b in zip(truth.imagine(starts, policy, length), out, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    # Replaying the recorded actions: the recorded trajectory, on the fitted model too.
+    fit = copy.deepcopy(model)
+    fit.anchored_imagination = True
+
+    calls = iter(range(length))  # imagine asks the policy once per step, for every running rollout
+
+    def replay(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        return starts.reference_actions[idx, next(calls)]
+
+    out = fit.imagine(starts, replay, length)
+    np.testing.assert_array_equal(out.valid, truth.imagine(starts, policy, length).valid)
+    rows = out.valid
+    np.testing.assert_allclose(out.next_observations[rows], starts.reference_observations[:, 1:][rows], atol=1e-12)
+    np.testing.assert_allclose(out.observations[rows], starts.reference_observations[:, :-1][rows], atol=1e-12)
+
+
+def test_anchored_rollouts_stop_where_the_recorded_continuation_does(fitted, tmp_path) -> None:
+    model = copy.deepcopy(fitted[0])
+    model.anchored_imagination = True
+    obs, act = fitted[3][0][:4], fitted[3][1][:4]
+    starts = anchored_starts(obs, act, np.zeros(4, dtype=int), 5)
+    starts.reference_observations[1, 3:] = np.nan  # x_{t+3} not recorded yet (an episode in progress)
+    starts.reference_actions[2, 1] = np.nan  # a gap: nothing after it is anchored
+    starts.reference_observations[3, 1] = np.nan
+    out = model.imagine(starts, policy, 5)
+    np.testing.assert_array_equal(out.valid.sum(axis=1), [5, 2, 1, 0])
+    assert not out.terminated.any() and np.all(np.isfinite(out.next_observations[out.valid]))
+    with pytest.raises(ValueError, match="reference_observations and reference_actions"):
+        model.imagine(ImaginationStarts(obs[:, 0], np.zeros(4, dtype=int)), policy, 2)
+    with pytest.raises(ValueError, match="needs references of 7 observations"):
+        model.imagine(starts, policy, 6)
+    model.save(tmp_path / "anchored.npz")  # the setting is saved with the model
+    assert TVLGModel.load(tmp_path / "anchored.npz").uses_reference_trajectory
 
 
 # ---------------------------------------------------------------------------------------------------------------------

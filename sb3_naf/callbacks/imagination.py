@@ -459,13 +459,35 @@ class ImaginationRolloutCallback(BaseCallback):
         assert buffer is not None
         return validation_error(self.dynamics, buffer, self.model.policy, self.validation_size)
 
-    def sample_starts(self, n: int) -> ImaginationStarts | None:
-        """``n`` start points drawn uniformly from the recorded recent episodes (None if none is recorded yet)."""
-        pool = [start for _, starts in self._episodes for start in starts]
-        if not pool:
+    def sample_starts(self, n: int, reference_length: int = 0) -> ImaginationStarts | None:
+        """
+        ``n`` start points drawn uniformly from the recorded recent episodes (None if none is recorded yet).
+
+        :param reference_length: L > 0: each start also carries its episode's recorded continuation, L more
+            observations and the L actions between (``reference_observations`` (n, L + 1, ...), ``reference_actions``
+            (n, L, du), NaN past what is recorded), for a model with ``uses_reference_trajectory``
+        """
+        where = [(e, i) for e, (_, starts) in enumerate(self._episodes) for i in range(len(starts))]
+        if not where:
             return None
-        picked = [pool[i] for i in self.rng.integers(0, len(pool), size=n)]
+        chosen = [where[i] for i in self.rng.integers(0, len(where), size=n)]
+        episodes = [starts for _, starts in self._episodes]
+        picked = [episodes[e][i] for e, i in chosen]
         with_records = picked[0].record is not None
+        reference_obs = reference_actions = None
+        if reference_length > 0:
+            reference_obs = np.full((n, reference_length + 1, *picked[0].observation.shape), np.nan)
+            action_dim = int(np.prod(self.model.action_space.shape))  # type: ignore[arg-type]
+            reference_actions = np.full((n, reference_length, action_dim), np.nan)
+            for row, (e, i) in enumerate(chosen):
+                episode = episodes[e]
+                reference_obs[row, 0] = episode[i].observation
+                for j in range(1, reference_length + 1):
+                    # the continuation: the episode's next recorded steps, as long as they follow one another
+                    if i + j >= len(episode) or episode[i + j].time_step != episode[i].time_step + j:
+                        break
+                    reference_obs[row, j] = episode[i + j].observation
+                    reference_actions[row, j - 1] = np.asarray(episode[i + j].previous_action).reshape(-1)
 
         def stack(values: list[Any], like: np.ndarray | None) -> np.ndarray | None:
             if like is None:
@@ -481,6 +503,8 @@ class ImaginationRolloutCallback(BaseCallback):
             previous_records=stack([s.previous_record for s in picked], first_previous) if with_records else None,
             previous_actions=stack([s.previous_action for s in picked], first_action),
             is_reset=np.array([s.is_reset for s in picked]),
+            reference_observations=reference_obs,
+            reference_actions=reference_actions,
         )
 
     def _policy(self, m: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -492,10 +516,10 @@ class ImaginationRolloutCallback(BaseCallback):
         """One batch of rollouts, written into the imagined store. :return: the rollouts (None: no start yet)"""
         model = self.model
         m, length = _value(self.n_rollouts, model.num_timesteps), _value(self.rollout_length, model.num_timesteps)
-        starts = self.sample_starts(m)
+        assert self.dynamics is not None
+        starts = self.sample_starts(m, length if self.dynamics.uses_reference_trajectory else 0)
         if starts is None:
             return None
-        assert self.dynamics is not None
         start = time.perf_counter()
         rollouts = self.dynamics.imagine(starts, self._policy(m), length)
         if self.max_disagreement is not None:

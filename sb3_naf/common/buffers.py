@@ -195,7 +195,7 @@ class ImaginationReplayBuffer(ReplayBuffer):
             dones.reshape(-1, 1),
             self._normalize_reward(self.rewards[inds, envs].reshape(-1, 1), env),
         )
-        return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
+        return ReplayBufferSamples(*(self.to_torch(np.asarray(array)) for array in data))  # (Box observations only)
 
     def _imagined_samples(
         self, batch_size: int, env: VecNormalize | None, inds: np.ndarray | None = None

@@ -65,6 +65,13 @@ class ImaginationStarts(NamedTuple):
     previous_actions: np.ndarray | None = None
     #: (m,) True where the observation is the first of an episode (it came from a reset, not a step)
     is_reset: np.ndarray | None = None
+    #: (m, l + 1, *obs_shape) the real observations x_t .. x_{t+l} of each start's episode from the start on (row 0
+    #: is the start), NaN past what was recorded (the episode's end, or steps not taken yet); only for a model with
+    #: ``uses_reference_trajectory`` (None otherwise)
+    reference_observations: np.ndarray | None = None
+    #: (m, l, action_dim) the real actions u_t .. u_{t+l-1} taken from those observations (wrapped env's units), NaN
+    #: past what was recorded
+    reference_actions: np.ndarray | None = None
 
 
 class ImaginedRollouts(NamedTuple):
@@ -192,6 +199,12 @@ class DynamicsModel(ABC):
     #: whether imagination records simulator states for this model (:meth:`record_state`); False: observations are
     #: its states (models learned on observations)
     records_simulator_state: bool = False
+
+    @property
+    def uses_reference_trajectory(self) -> bool:
+        """Whether :meth:`imagine` needs each start's recorded continuation (``ImaginationStarts.reference_*``): a
+        model that predicts deviations from the real trajectory (``TVLGModel(anchored_imagination=True)``)."""
+        return False
 
     def record_state(self, env: Any) -> np.ndarray:
         """

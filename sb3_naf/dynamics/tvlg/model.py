@@ -106,6 +106,16 @@ class TVLGModel(LearnedDynamicsModel):
         (:func:`sb3_naf.dynamics.ensemble.observation_termination_fn`; :meth:`from_env` sets it)
     :param env_kwargs: the kwargs the env was made with (``env.spec.kwargs``), read by that rule
     :param imagination_noise: :meth:`imagine` samples x' ~ N(F_t z + f_t, Sigma_t); False: the mean
+    :param anchored_imagination: :meth:`imagine` predicts the **deviation** from each start's real trajectory
+        instead of the next observation: x_{t+k} = x^real_{t+k} + d_k, d_0 = 0, d_{k+1} = A_t d_k + B_t (u_k -
+        u^real_{t+k}) with (A_t, B_t) the blocks of F_t, as iLQG uses the linear model around its nominal trajectory.
+        The offset f_t, which the model predicts worst, then never enters, and the recorded trajectory carries the
+        true noise (no Sigma_t sample is added). Measured on Peg's held-out episodes under changed actions: RMS error
+        0.062 / 0.153 / 0.434 std at k = 1 / 3 / 10 against the free prediction's 0.147 / 0.315 / 0.776
+        (benchmarks/results/tvlg_fit_Peg-v0.md). A rollout stops where the recorded continuation does (the episode's
+        end, or steps not taken yet). Needs the starts' ``reference_observations`` and ``reference_actions``, which
+        :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` supplies for such a model (see
+        :attr:`uses_reference_trajectory`) [sb3_naf: False, the paper's form]
     :param gmm_components: the most mixture components of ``prior="gmm"``
     :param seed: seed of :attr:`rng` (the samples of :meth:`imagine`) and of the mixture's seeding; ``None``: fresh
         entropy (a callback may then call :meth:`seed` with the algorithm's seed, see :attr:`user_seeded`)
@@ -132,6 +142,7 @@ class TVLGModel(LearnedDynamicsModel):
         env_id: str | None = None,
         env_kwargs: dict[str, Any] | None = None,
         imagination_noise: bool = True,
+        anchored_imagination: bool = False,
         gmm_components: int = 5,
         seed: int | None = None,
     ) -> None:
@@ -163,6 +174,7 @@ class TVLGModel(LearnedDynamicsModel):
         self.reward_ridge = float(reward_ridge)
         self.expansion_reward = expansion_reward
         self.imagination_noise = bool(imagination_noise)
+        self.anchored_imagination = bool(anchored_imagination)
         self.gmm_components = int(gmm_components)
         self.reward_fn = reward_fn
         #: set by :meth:`from_env` when ``reward_fn`` is the env's built-in observation reward (rebuilt by :meth:`load`)
@@ -503,15 +515,23 @@ class TVLGModel(LearnedDynamicsModel):
 
     # -----------------------------------------------------------------------------------------------------------------
     # Imagination
+    @property
+    def uses_reference_trajectory(self) -> bool:
+        """Whether :meth:`imagine` needs the starts' recorded continuations (``anchored_imagination``)."""
+        return self.anchored_imagination
+
     def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
         """
         Closed-loop rollouts of ``length`` steps under ``policy`` from each start's observation at its time index
         ``starts.time_steps``. Each step samples x' ~ N(F_t z + f_t, Sigma_t) with :attr:`rng` (the mean without
         ``imagination_noise``); rewards are the reward model's at (x, u, x'). A rollout stops after its first predicted
         termination, and at the horizon: once its time reaches T its remaining steps are ``valid=False`` and
-        ``terminated=False`` (a truncation; a start at t >= T has no valid step).
+        ``terminated=False`` (a truncation; a start at t >= T has no valid step). With ``anchored_imagination``, each
+        step is the real trajectory plus the linear model's deviation (see the class), and a rollout also stops (a
+        truncation) where its recorded continuation ends.
 
-        :param starts: ``m`` start points (observations and time_steps are used)
+        :param starts: ``m`` start points (observations and time_steps are used; with ``anchored_imagination`` also
+            ``reference_observations`` and ``reference_actions``, at least ``length`` steps)
         :param policy: (obs ``(k, *obs_shape)``, rollout indices (k,)) -> actions (k, action_dim) in env units
         :param length: l, the rollout length
         :return: the rollouts, arrays of shape (m, l, ...)
@@ -536,7 +556,11 @@ class TVLGModel(LearnedDynamicsModel):
             np.zeros((m, length), dtype=bool),
         )
         alive = time < self.horizon
+        reference = self._reference(starts, m, length) if self.anchored_imagination else None
+        dx = self.observation_dim
         for k in range(length):
+            if reference is not None:  # the recorded continuation must reach x_{t+k+1}
+                alive &= reference[2][:, k]
             idx = np.flatnonzero(alive)
             if len(idx) == 0:
                 break
@@ -544,8 +568,20 @@ class TVLGModel(LearnedDynamicsModel):
             actions = np.asarray(policy(obs_view, idx), dtype=np.float64).reshape(len(idx), -1)
             u = np.clip(actions, self.action_low, self.action_high)
             steps = time[idx]  # < T for running rollouts
-            next_x = self._mean_next(x[idx], u, steps)
-            if self.imagination_noise:
+            if reference is not None:
+                # x_{t+k+1} = x^real_{t+k+1} + A_t d_k + B_t (u - u^real), d_k = x - x^real_{t+k} (0 at the start)
+                real_obs, real_actions, _ = reference
+                deviation = x[idx] - real_obs[idx, k]
+                du = u - np.clip(real_actions[idx, k], self.action_low, self.action_high)
+                F = self.F[steps]
+                next_x = (
+                    real_obs[idx, k + 1]
+                    + np.einsum("bij,bj->bi", F[:, :, :dx], deviation)
+                    + np.einsum("bij,bj->bi", F[:, :, dx:], du)
+                )
+            else:
+                next_x = self._mean_next(x[idx], u, steps)
+            if self.imagination_noise and reference is None:
                 noise = self.rng.standard_normal(next_x.shape)
                 next_x = next_x + np.einsum("bij,bj->bi", self._chol[steps], noise)
             terminated = self._terminations(x[idx], u, next_x)
@@ -559,6 +595,28 @@ class TVLGModel(LearnedDynamicsModel):
             time[idx] += 1
             alive[idx] = ~terminated & (time[idx] < self.horizon)
         return out
+
+    def _reference(self, starts: ImaginationStarts, m: int, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        :return: the starts' recorded continuations, flat: observations (m, length + 1, dx), actions (m, length, du),
+            and (m, length) whether step k can be anchored (x_{t+k}, u_{t+k} and x_{t+k+1} recorded)
+        """
+        if starts.reference_observations is None or starts.reference_actions is None:
+            raise ValueError(
+                "anchored_imagination needs the starts' reference_observations and reference_actions (the recorded "
+                "continuation of each start's episode; ImaginationRolloutCallback supplies them)"
+            )
+        obs = np.asarray(starts.reference_observations, dtype=np.float64).reshape(m, -1, self.observation_dim)
+        act = np.asarray(starts.reference_actions, dtype=np.float64).reshape(m, -1, self.action_dim)
+        if obs.shape[1] < length + 1 or act.shape[1] < length:
+            raise ValueError(
+                f"anchored_imagination of {length} steps needs references of {length + 1} observations and {length} "
+                f"actions, got {obs.shape[1]} and {act.shape[1]}"
+            )
+        obs, act = obs[:, : length + 1], act[:, :length]
+        recorded = np.all(np.isfinite(act), axis=2) & np.all(np.isfinite(obs[:, 1:]), axis=2)
+        # a step is anchored only while every step before it was (the continuation is one contiguous stretch)
+        return obs, act, np.cumprod(recorded, axis=1).astype(bool)
 
     # -----------------------------------------------------------------------------------------------------------------
     # Persistence (the methods are in sb3_naf.dynamics.tvlg.persistence)

@@ -44,6 +44,7 @@ def _config(self) -> dict[str, Any]:
         "env_id": self.env_id,
         "env_kwargs": self.env_kwargs,
         "imagination_noise": self.imagination_noise,
+        "anchored_imagination": self.anchored_imagination,
         "gmm_components": self.gmm_components,
         "seed": self._seed,
     }
