@@ -29,7 +29,8 @@ Variants (``--variants``):
   from the fit's data at its t exceeds x (``TVLGModel.disagreement``), ``_prior<N>``: the fit's prior with N
   pseudo-samples (``TVLGModel(prior_strength=N)``), ``_cstarts``: rollouts only from the iLQG episodes' states
   (``ImaginationRolloutCallback(controller_starts=..., agent_starts=False)``), ``_fitexp``: KL-iLQG on the quadratic
-  reward fit, imagination on the env's reward (``TVLGModel(expansion_reward="fit")``)
+  reward fit, imagination on the env's reward (``TVLGModel(expansion_reward="fit")``), ``_anchor``: each imagined step
+  the recorded real trajectory plus the linear model's deviation (``TVLGModel(anchored_imagination=True)``)
 
 Each run evaluates the greedy policy every ``--eval-every`` real samples (deterministic, on a separate seeded env),
 and at its end re-evaluates its final policy and its best evaluation's policy on the same ``--reeval-episodes`` fresh
@@ -119,6 +120,11 @@ VARIANTS = (
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_prior10_cstarts",
     # _fitexp: KL-iLQG expands the quadratic reward fit, imagination uses the env's reward (TVLGModel(expansion_reward=
     # "fit"): Peg's exact reward made its iLQG-0.5 episodes worse, benchmarks/results/learned_models_peg_reward.md)
+    # the TVLG model used for deviations from the recorded trajectory (_anchor: TVLGModel(anchored_imagination=True))
+    "naf_imr_tvlg_anchor_tau",
+    "naf_imr_tvlg_anchor_tau_l5",
+    "naf_imr_tvlg_anchor_tau_l3",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5",
     "naf_ilqg0.5_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
@@ -167,6 +173,11 @@ LABELS = {
     "per real step",
     "naf_imr_tvlg_mean_tau_l3_dis1.2": "NAF + ImR (TVLG mean, l = 3, rollouts cut at input distance 1.2), target rate "
     "per real step",
+    "naf_imr_tvlg_anchor_tau": "NAF + ImR (TVLG anchored on the real trajectory), target rate per real step",
+    "naf_imr_tvlg_anchor_tau_l5": "NAF + ImR (TVLG anchored on the real trajectory, l = 5), target rate per real step",
+    "naf_imr_tvlg_anchor_tau_l3": "NAF + ImR (TVLG anchored on the real trajectory, l = 3), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 5), target "
+    "rate per real step",
     "naf_ilqg0.5_prior10": "NAF + iLQG-0.5 (TVLG, prior n0 = 10)",
     "naf_ilqg0.5_fitexp": "NAF + iLQG-0.5 (TVLG, iLQG on the quadratic reward fit)",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp": "NAF + ImR + iLQG-0.5 (TVLG mean, l = 3, iLQG on the quadratic reward "
@@ -248,6 +259,8 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
         tvlg = TVLGModel.from_env(
             gym.make(env_id),
             imagination_noise="mean" not in variant.split("_"),
+            # _anchor: imagined steps are the real trajectory plus the linear model's deviation
+            anchored_imagination="anchor" in variant.split("_"),
             prior_strength=float(_numbered_part(variant, "prior") or 1),
             expansion_reward="fit" if "fitexp" in variant.split("_") else "reward_fn",
         )

@@ -41,12 +41,15 @@ VARIANTS: list[tuple[str, int, dict[str, Any]]] = [
 STEPS = (1, 3, 10)
 
 
-def collect(env_id: str, samples: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+def collect(
+    env_id: str, samples: int, seed: int
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """
     Plain NAF (``zoo_configs/naf.yml``) for ``samples`` steps.
 
-    :return: its episodes' observations, each (T+1, dx), env actions, each (T, du), and whether MuJoCo had a contact
-        after each step, each (T,) float (1 / 0; NaN for an episode's last step, whose MjData the reset has replaced)
+    :return: its episodes' observations, each (T+1, dx), env actions, each (T, du), whether MuJoCo had a contact
+        after each step, each (T,) float (1 / 0; NaN for an episode's last step, whose MjData the reset has replaced),
+        and the simulator state before each step, each (T, state_size) (``get_sim_state``)
     """
     import torch as th
     from learning import build_experiment
@@ -58,11 +61,17 @@ def collect(env_id: str, samples: int, seed: int) -> tuple[list[np.ndarray], lis
         def __init__(self) -> None:
             super().__init__()
             self.flags: list[float] = []
+            #: the simulator state before each step (after an episode's last step: the next episode's reset state)
+            self.states: list[np.ndarray] = []
+
+        def _on_training_start(self) -> None:
+            self.states.append(self.training_env.envs[0].unwrapped.get_sim_state())  # type: ignore[attr-defined]
 
         def _on_step(self) -> bool:
             done = bool(np.asarray(self.locals["dones"])[0])
-            data = self.training_env.envs[0].unwrapped.data  # type: ignore[attr-defined]
-            self.flags.append(float("nan") if done else float(data.ncon > 0))
+            base = self.training_env.envs[0].unwrapped  # type: ignore[attr-defined]
+            self.flags.append(float("nan") if done else float(base.data.ncon > 0))
+            self.states.append(base.get_sim_state())
             return True
 
     th.set_num_threads(1)
@@ -76,15 +85,20 @@ def collect(env_id: str, samples: int, seed: int) -> tuple[list[np.ndarray], lis
     next_obs = buffer.next_observations[:n, 0].reshape(n, -1).astype(np.float64)
     actions = model.policy.unscale_action(buffer.actions[:n, 0]).astype(np.float64)
     flags = np.asarray(contacts.flags[:n])
+    states = np.asarray(contacts.states[:n])
+    # the recorded states are the buffer's observations (a check of the alignment the action response relies on)
+    base = model.env.envs[0].unwrapped  # type: ignore[attr-defined]
+    assert np.allclose(base.observation_from_state(states[:200]), obs[:200], atol=1e-5), "states and observations differ"
     ends = np.flatnonzero(buffer.dones[:n, 0] > 0)
-    episodes_obs, episodes_act, episodes_contact = [], [], []
+    episodes_obs, episodes_act, episodes_contact, episodes_state = [], [], [], []
     begin = 0
     for end in ends:
         episodes_obs.append(np.concatenate([obs[begin : end + 1], next_obs[end : end + 1]]))
         episodes_act.append(actions[begin : end + 1])
         episodes_contact.append(flags[begin : end + 1])
+        episodes_state.append(states[begin : end + 1])
         begin = end + 1
-    return episodes_obs, episodes_act, episodes_contact
+    return episodes_obs, episodes_act, episodes_contact, episodes_state
 
 
 def pad(episodes_obs: list[np.ndarray], episodes_act: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -166,6 +180,203 @@ def no_change_errors(obs: np.ndarray, lengths: np.ndarray, scale: np.ndarray) ->
     return out
 
 
+#: action perturbation (env units, the actions' range is [-1, 1] on the local-model tasks) of the action response
+ACTION_DELTA = 0.1
+
+
+def true_responses(env: Any, states: np.ndarray, actions: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    The true simulator's next observation and its response to the action, by central differences of +-``delta``
+    on each action dimension from the recorded simulator states (``frame_skip`` MuJoCo steps, as the env's ``step``).
+
+    :param env: the task's env (unwrapped: a ``NAFMujocoEnv``)
+    :param states: (B, state_size) simulator states before the steps
+    :param actions: (B, du) env actions, at least ``delta`` inside the bounds
+    :return: next observations (B, dx) and the responses d x' / d u (B, dx, du)
+    """
+    from sb3_naf.dynamics.mujoco_model import MujocoModel
+
+    truth = MujocoModel(env, require_reward=False)
+    du = actions.shape[1]
+    batch = [actions] + [actions + sign * delta * np.eye(du)[i] for i in range(du) for sign in (1.0, -1.0)]
+    next_states = truth.transition(np.concatenate([states] * len(batch)), np.concatenate(batch))
+    next_obs = env.observation_from_state(next_states).reshape(len(batch), len(states), -1)
+    response = np.stack([(next_obs[1 + 2 * i] - next_obs[2 + 2 * i]) / (2 * delta) for i in range(du)], axis=-1)
+    return next_obs[0], response
+
+
+def response_errors(model_response: np.ndarray, true_response: np.ndarray, scale: np.ndarray) -> dict[str, np.ndarray]:
+    """
+    :param model_response: (B, dx, du) a model's d x' / d u
+    :param true_response: (B, dx, du) the simulator's
+    :param scale: (dx,) observation units (std)
+    :return: per step (B,): ``relative`` ||J_model - J_true|| / ||J_true|| (Frobenius, in std units), ``cosine``
+        <J_model, J_true> / (||J_model|| ||J_true||) and ``gain`` ||J_model|| / ||J_true||
+    """
+    jm = (model_response / scale[None, :, None]).reshape(len(model_response), -1)
+    jt = (true_response / scale[None, :, None]).reshape(len(true_response), -1)
+    norm_t = np.maximum(np.linalg.norm(jt, axis=1), 1e-12)
+    norm_m = np.maximum(np.linalg.norm(jm, axis=1), 1e-12)
+    return {
+        "relative": np.linalg.norm(jm - jt, axis=1) / norm_t,
+        "cosine": np.sum(jm * jt, axis=1) / (norm_m * norm_t),
+        "gain": norm_m / norm_t,
+    }
+
+
+def pooled_linear_response(episodes_obs: list[np.ndarray], episodes_act: list[np.ndarray]) -> np.ndarray:
+    """:return: (dx, du) the action block of one least-squares linear model x' = W [x; u; 1] on the given episodes"""
+    inputs = np.concatenate([np.c_[o[:-1], a, np.ones(len(a))] for o, a in zip(episodes_obs, episodes_act, strict=True)])
+    targets = np.concatenate([o[1:] for o in episodes_obs])
+    weights, *_ = np.linalg.lstsq(inputs, targets, rcond=None)
+    dx, du = episodes_obs[0].shape[1], episodes_act[0].shape[1]
+    return weights[dx : dx + du].T
+
+
+def action_response(
+    env: Any,
+    episodes_obs: list[np.ndarray],
+    episodes_act: list[np.ndarray],
+    episodes_state: list[np.ndarray],
+    fit_points: Any,
+    refit_every: int,
+    scale: np.ndarray,
+    seed: int,
+) -> tuple[list[dict[str, Any]], dict[str, float]]:
+    """
+    What each fit says the action does, against the simulator: at every held-out step (the next ``refit_every``
+    episodes after a fit, their real states and actions), the response of the next observation to the action,
+    d x' / d u (TVLG: the mean prediction's action block B_t of F_t; the simulator: central differences of
+    :data:`ACTION_DELTA` from the recorded state). Imagination rollouts act with the policy's noisy actions, not the
+    recorded ones: what the imagined rows add to the real ones is exactly this response.
+
+    :return: one row per fit kind (medians over held-out steps of ``response_errors``) and a check of the truth: the
+        largest difference between the simulator's next observation from the recorded state and the recorded one
+    """
+    from sb3_naf.dynamics import TVLGModel
+
+    fits: list[tuple[str, int, dict[str, Any] | None]] = [
+        ("TVLG, global prior, n0 = 1, N = 10 (the benchmarks' fit)", 10, {}),
+        ("TVLG, global prior, n0 = 1e4, N = 40", 40, {"prior_strength": 1e4}),
+        ("TVLG, GMM prior, n0 = 1, N = 10", 10, {"prior": "gmm"}),
+        ("one linear model on all earlier episodes", 10**9, None),
+        ("one linear model on the last 10 episodes", 10, None),
+    ]
+    per_kind: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name, _, _ in fits}
+    truth_gap = 0.0
+    obs_all, act_all, len_all = pad(episodes_obs, episodes_act)
+    delta = ACTION_DELTA
+    for n in fit_points:
+        held = range(n, n + refit_every)
+        nxt = np.concatenate([episodes_obs[e][1:] for e in held])
+        states = np.concatenate([episodes_state[e] for e in held])
+        low, high = env.action_space.low + delta, env.action_space.high - delta
+        act = np.clip(np.concatenate([episodes_act[e] for e in held]), low, high)
+        time = np.concatenate([np.arange(len(episodes_act[e])) for e in held])
+        inside = np.concatenate([np.all(np.abs(episodes_act[e]) <= high, axis=1) for e in held])
+        true_next, true_response = true_responses(env, states, act, delta)
+        truth_gap = max(truth_gap, float(np.max(np.abs(true_next[inside] - nxt[inside]))) if inside.any() else 0.0)
+        for name, window, kwargs in fits:
+            begin = max(0, n - window)
+            if kwargs is None:
+                block = pooled_linear_response(episodes_obs[begin:n], episodes_act[begin:n])
+                response = np.broadcast_to(block, true_response.shape)
+            else:
+                model = TVLGModel.from_env(env, seed=seed, **kwargs)
+                model.fit(obs_all[begin:n], act_all[begin:n], lengths=len_all[begin:n])
+                dx = model.observation_dim
+                response = model.F[np.minimum(time, model.horizon - 1)][:, :, dx:]
+            per_kind[name].append(response_errors(response, true_response, scale))
+    rows = []
+    for name, parts in per_kind.items():
+        merged = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        rows.append(
+            {
+                "fit": name,
+                "steps": len(merged["relative"]),
+                "relative": float(np.median(merged["relative"])),
+                "cosine": float(np.median(merged["cosine"])),
+                "cosine_below_0.5": float(np.mean(merged["cosine"] < 0.5)),
+                "gain": float(np.median(merged["gain"])),
+            }
+        )
+    return rows, {"max_abs_next_observation_difference": truth_gap}
+
+
+#: std (env units) of the action deviations of the anchored-prediction check: about the difference of two draws of
+#: the zoo's N(0, 0.3) exploration noise (the imagined policy's action against the recorded one)
+DEVIATION_STD = 0.4
+
+
+def anchored_errors(
+    env: Any,
+    episodes_obs: list[np.ndarray],
+    episodes_act: list[np.ndarray],
+    episodes_state: list[np.ndarray],
+    fit_points: Any,
+    refit_every: int,
+    scale: np.ndarray,
+    seed: int,
+) -> list[dict[str, Any]]:
+    """
+    Predictions of the held-out episodes under **changed** actions (the recorded ones plus N(0, DEVIATION_STD^2) per
+    step, clipped), against the simulator from the recorded states, k steps open loop:
+
+    - free: the TVLG mean prediction x_{t+j+1} = F_{t+j} [x_{t+j}; u_{t+j}] + f_{t+j} from the real x_t (what
+      ``TVLGModel.imagine`` does);
+    - anchored: the real trajectory plus the model's deviation, x_{t+j} = x^real_{t+j} + d_j with d_0 = 0 and
+      d_{j+1} = A_{t+j} d_j + B_{t+j} (u_{t+j} - u^real_{t+j}), (A, B) the blocks of F_{t+j}: the linear model is used
+      only for the change the other actions make, as iLQG uses it around its nominal trajectory;
+    - the real trajectory itself (the recorded x^real_{t+k}: what the changed actions do is ignored);
+
+    :return: rows ``{"prediction", "k", "error"}`` (RMS over starts and dimensions, std units; medians over fits)
+    """
+    from sb3_naf.dynamics import TVLGModel
+    from sb3_naf.dynamics.mujoco_model import MujocoModel
+
+    truth = MujocoModel(env, require_reward=False)
+    rng = np.random.default_rng(seed + 1)
+    obs_all, act_all, len_all = pad(episodes_obs, episodes_act)
+    low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    per: dict[tuple[str, int], list[float]] = {}
+    for n in fit_points:
+        model = TVLGModel.from_env(env, seed=seed)
+        begin = max(0, n - 10)
+        model.fit(obs_all[begin:n], act_all[begin:n], lengths=len_all[begin:n])
+        dx = model.observation_dim
+        for k in STEPS:
+            sq: dict[str, list[np.ndarray]] = {"free": [], "anchored": [], "real trajectory": []}
+            for e in range(n, n + refit_every):
+                obs, act, states = episodes_obs[e], episodes_act[e], episodes_state[e]
+                starts = np.arange(len(act) - k + 1)
+                if len(starts) == 0:
+                    continue
+                changed = np.clip(
+                    act[starts[:, None] + np.arange(k)] + DEVIATION_STD * rng.standard_normal((len(starts), k, act.shape[1])),
+                    low,
+                    high,
+                )
+                sim = states[starts]
+                free = obs[starts].copy()
+                dev = np.zeros_like(free)
+                for j in range(k):
+                    t = np.minimum(starts + j, model.horizon - 1)
+                    sim = truth.transition(sim, changed[:, j])
+                    free = model._mean_next(free, changed[:, j], t)
+                    recorded = np.clip(act[starts + j], low, high)
+                    dev = np.einsum("bij,bj->bi", model.F[t][:, :, :dx], dev) + np.einsum(
+                        "bij,bj->bi", model.F[t][:, :, dx:], changed[:, j] - recorded
+                    )
+                true_next = env.observation_from_state(sim)
+                real = obs[starts + k]
+                sq["free"].append(((free - true_next) / scale) ** 2)
+                sq["anchored"].append(((real + dev - true_next) / scale) ** 2)
+                sq["real trajectory"].append(((real - true_next) / scale) ** 2)
+            for name, parts in sq.items():
+                per.setdefault((name, k), []).append(float(np.sqrt(np.mean(np.concatenate(parts)))))
+    return [{"prediction": name, "k": k, "error": float(np.median(v))} for (name, k), v in per.items()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="sb3_naf/Peg-v0")
@@ -182,7 +393,7 @@ def main() -> None:
     import sb3_naf  # noqa: F401  (registers the envs)
     from sb3_naf.dynamics import TVLGModel
 
-    episodes_obs, episodes_act, episodes_contact = collect(args.env, args.samples, args.seed)
+    episodes_obs, episodes_act, episodes_contact, episodes_state = collect(args.env, args.samples, args.seed)
     obs_all, act_all, len_all = pad(episodes_obs, episodes_act)
     flat = np.concatenate(episodes_obs)
     scale = np.maximum(flat.std(axis=0), 1e-8)
@@ -235,6 +446,14 @@ def main() -> None:
                     "mean_distance": float(np.mean(distance[rows_in])),
                 }
             )
+    response_rows, truth_check = action_response(
+        env.unwrapped, episodes_obs, episodes_act, episodes_state, fit_points, args.refit_every, scale, args.seed
+    )
+    print("action response", response_rows, truth_check, flush=True)
+    anchored = anchored_errors(
+        env.unwrapped, episodes_obs, episodes_act, episodes_state, fit_points, args.refit_every, scale, args.seed
+    )
+    print("anchored", anchored, flush=True)
     edges = np.quantile(distance, np.linspace(0.0, 1.0, 11))
     bands = []
     for lo, hi in itertools.pairwise(edges):
@@ -259,6 +478,9 @@ def main() -> None:
         "by_distance": bands,
         "by_contact": by_contact,
         "per_dimension": per_dimension,
+        "action_response": response_rows,
+        "action_response_truth_check": truth_check,
+        "anchored": anchored,
     }
     write_json(os.path.join(args.out, f"{tag}.json"), result)
     header = ["fit"] + [f"mean, k = {k}" for k in STEPS] + [f"sample, k = {k}" for k in STEPS]
@@ -303,6 +525,43 @@ def main() -> None:
                     f"{b['mean_distance']:.2f}",
                 ]
                 for b in by_contact
+            ],
+        )
+        + "\n\nWhat each fit says the action does (the response of the next observation to the action, d x' / d u, at "
+        "every held-out step, in std units), against the true simulator's (central differences of "
+        f"+-{ACTION_DELTA} per action dimension from the recorded MuJoCo state; its unperturbed step reproduces the "
+        f"recorded next observation to {truth_check['max_abs_next_observation_difference']:.1e}). Relative error: "
+        "||J_model - J_true|| / ||J_true||; cosine: of the two as vectors; gain: ||J_model|| / ||J_true||; medians "
+        "over the held-out steps:\n\n"
+        + markdown_table(
+            ["fit", "steps", "relative error", "cosine", "steps with cosine < 0.5", "gain"],
+            [
+                [
+                    r["fit"],
+                    r["steps"],
+                    f"{r['relative']:.3f}",
+                    f"{r['cosine']:.3f}",
+                    f"{r['cosine_below_0.5']:.0%}",
+                    f"{r['gain']:.3f}",
+                ]
+                for r in response_rows
+            ],
+        )
+        + "\n\nPredictions under changed actions (the recorded ones plus N(0, "
+        f"{DEVIATION_STD}^2) per step: about how far an imagined policy's noisy action lies from the recorded one), "
+        "k steps open loop from the held-out real states, against the simulator from the recorded MuJoCo states; RMS "
+        "in std units, medians over the fits (the benchmarks' fit). Free: the TVLG mean prediction from the real x_t "
+        "(what imagination does); anchored: the real trajectory plus the model's deviation d_{j+1} = A d_j + B (u - "
+        "u_real), the linear model used only for what the changed actions change; real trajectory: the changed "
+        "actions ignored:\n\n"
+        + markdown_table(
+            ["prediction", *[f"k = {k}" for k in STEPS]],
+            [
+                [
+                    name,
+                    *[f"{next(a['error'] for a in anchored if a['prediction'] == name and a['k'] == k):.3f}" for k in STEPS],
+                ]
+                for name in dict.fromkeys(a["prediction"] for a in anchored)
             ],
         )
         + "\n\nThe benchmarks' fit per observation dimension (held-out one-step RMS error, std units), against no change "
