@@ -111,7 +111,7 @@ class TVLGModel(LearnedDynamicsModel):
         u^real_{t+k}) with (A_t, B_t) the blocks of F_t, as iLQG uses the linear model around its nominal trajectory.
         The offset f_t, which the model predicts worst, then never enters, and the recorded trajectory carries the
         true noise (no Sigma_t sample is added). Measured on Peg's held-out episodes under changed actions: RMS error
-        0.062 / 0.153 / 0.434 std at k = 1 / 3 / 10 against the free prediction's 0.147 / 0.315 / 0.776
+        0.085 / 0.178 / 0.438 std at k = 1 / 3 / 10 against the free prediction's 0.159 / 0.299 / 0.640
         (benchmarks/results/tvlg_fit_Peg-v0.md). A rollout stops where the recorded continuation does (the episode's
         end, or steps not taken yet). Needs the starts' ``reference_observations`` and ``reference_actions``, which
         :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` supplies for such a model (see
