@@ -142,7 +142,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         dynamics, kwargs = reacher_oracle(), {"model_train_freq": args.model_train_freq}
     else:
         dynamics = TVLGModel.from_env(
-            gym.make(args.env), imagination_noise=not args.mean_prediction, prior_strength=args.prior_strength
+            gym.make(args.env),
+            imagination_noise=not args.mean_prediction,
+            prior_strength=args.prior_strength,
+            anchored_imagination=args.anchored,
         )
         learned = LearnedILQGCallback(dynamics, ilqg_fraction=args.ilqg_fraction, refit_every=5, store_episodes=10)
         callbacks.append(learned)
@@ -283,6 +286,9 @@ def main() -> None:
     parser.add_argument("--ilqg-fraction", type=float, default=0.0, help="TVLG: the iLQG-x episodes' fraction x")
     parser.add_argument("--prior-strength", type=float, default=1.0, help="TVLG: the prior's pseudo-samples n0")
     parser.add_argument("--controller-starts", action="store_true", help="TVLG: rollouts from the iLQG episodes only")
+    parser.add_argument(
+        "--anchored", action="store_true", help="TVLG: TVLGModel(anchored_imagination=True), deviations from the recording"
+    )
     parser.add_argument("--model-train-freq", type=int, default=1000, help="ensemble refits (acceleration.py: 1000)")
     parser.add_argument("--model-error-freq", type=int, default=1)
     parser.add_argument("--target-freq", type=int, default=250)

@@ -121,6 +121,10 @@ EXTRA_DESCRIPTIONS = (
         "learned_models_peg_reward",
         "Algorithm 2 with learned local models on Peg with its reward on observations (no quadratic reward fit)",
     ),
+    (
+        "learned_models_anchor",
+        "Algorithm 2 with learned local models, TVLG imagination anchored on the recorded trajectories (8000 samples)",
+    ),
     ("mbpo_ip", "MBPO's recipe with MBPO's own InvertedPendulum config against SAC"),
     ("model_error_*", "a learned model's imagined rollouts against the true simulator, and the Bellman targets"),
     ("learned_models_*", "the paper's Table 2 form with learned local models on one env"),
