@@ -126,6 +126,8 @@ VARIANTS = (
     "naf_imr_tvlg_anchor_tau_l3",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l3_fitexp",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l1_fitexp",
     "naf_ilqg0.5_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
@@ -180,6 +182,10 @@ LABELS = {
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 5), target "
     "rate per real step",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 5, "
+    "iLQG on the quadratic reward fit), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l3_fitexp": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 3, "
+    "iLQG on the quadratic reward fit), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l1_fitexp": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 1, "
     "iLQG on the quadratic reward fit), target rate per real step",
     "naf_ilqg0.5_prior10": "NAF + iLQG-0.5 (TVLG, prior n0 = 10)",
     "naf_ilqg0.5_fitexp": "NAF + iLQG-0.5 (TVLG, iLQG on the quadratic reward fit)",

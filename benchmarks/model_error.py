@@ -146,6 +146,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             imagination_noise=not args.mean_prediction,
             prior_strength=args.prior_strength,
             anchored_imagination=args.anchored,
+            expansion_reward="fit" if args.fit_expansion else "reward_fn",
         )
         learned = LearnedILQGCallback(dynamics, ilqg_fraction=args.ilqg_fraction, refit_every=5, store_episodes=10)
         callbacks.append(learned)
@@ -288,6 +289,9 @@ def main() -> None:
     parser.add_argument("--controller-starts", action="store_true", help="TVLG: rollouts from the iLQG episodes only")
     parser.add_argument(
         "--anchored", action="store_true", help="TVLG: TVLGModel(anchored_imagination=True), deviations from the recording"
+    )
+    parser.add_argument(
+        "--fit-expansion", action="store_true", help="TVLG: KL-iLQG on the quadratic reward fit (expansion_reward='fit')"
     )
     parser.add_argument("--model-train-freq", type=int, default=1000, help="ensemble refits (acceleration.py: 1000)")
     parser.add_argument("--model-error-freq", type=int, default=1)
