@@ -128,6 +128,10 @@ VARIANTS = (
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l1_fitexp",
+    # l = 1 from the replay's starts isolates the action response: an anchored step is x'_real + B_t (u - u_real), the
+    # true model's is the simulator's step from the recorded state; the two rows differ only by the fit's B_t
+    "naf_imr_tau_l1",
+    "naf_imr_tvlg_anchor_tau_l1",
     "naf_ilqg0.5_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
@@ -137,6 +141,8 @@ LABELS = {
     "naf_mpc0.5": "NAF + MPC-0.5",
     "naf_imr": "NAF + ImR (true)",
     "naf_imr_tau": "NAF + ImR (true), target rate per real step",
+    "naf_imr_tau_l1": "NAF + ImR (true, l = 1), target rate per real step",
+    "naf_imr_tvlg_anchor_tau_l1": "NAF + ImR (TVLG anchored on the real trajectory, l = 1), target rate per real step",
     "naf_imr_mpc0.5": "NAF + ImR (true) + MPC-0.5",
     "naf_imr_mpc0.5_tau": "NAF + ImR (true) + MPC-0.5, target rate per real step",
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
