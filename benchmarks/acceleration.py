@@ -132,6 +132,9 @@ VARIANTS = (
     # true model's is the simulator's step from the recorded state; the two rows differ only by the fit's B_t
     "naf_imr_tau_l1",
     "naf_imr_tvlg_anchor_tau_l1",
+    # the same with the prior's n0 = 1e4 on the last 40 episodes (_store<N>): about one linear model, whose action
+    # response is closer to the simulator's (relative error 0.30 against 0.43, benchmarks/results/tvlg_fit_Peg-v0.md)
+    "naf_imr_tvlg_anchor_tau_l1_prior10000_store40",
     "naf_ilqg0.5_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
@@ -143,6 +146,8 @@ LABELS = {
     "naf_imr_tau": "NAF + ImR (true), target rate per real step",
     "naf_imr_tau_l1": "NAF + ImR (true, l = 1), target rate per real step",
     "naf_imr_tvlg_anchor_tau_l1": "NAF + ImR (TVLG anchored on the real trajectory, l = 1), target rate per real step",
+    "naf_imr_tvlg_anchor_tau_l1_prior10000_store40": "NAF + ImR (TVLG anchored on the real trajectory, l = 1, prior n0 "
+    "= 1e4, fitted on the last 40 episodes), target rate per real step",
     "naf_imr_mpc0.5": "NAF + ImR (true) + MPC-0.5",
     "naf_imr_mpc0.5_tau": "NAF + ImR (true) + MPC-0.5, target rate per real step",
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
@@ -279,7 +284,9 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
             prior_strength=float(_numbered_part(variant, "prior") or 1),
             expansion_reward="fit" if "fitexp" in variant.split("_") else "reward_fn",
         )
-        mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=10)
+        # _store<N>: fitted on the last N episodes (default 10)
+        store_episodes = _numbered_part(variant, "store") or 10
+        mpc = LearnedILQGCallback(tvlg, ilqg_fraction=ilqg_fraction, refit_every=5, store_episodes=store_episodes)
         callbacks.append(mpc)
     if fraction > 0:
         mpc = MPCEpisodeCallback(fraction, benchmark_mpc_factory())
