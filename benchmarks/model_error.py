@@ -5,6 +5,8 @@ Why imagination on learned models does not accelerate: NAF + ImR on a learned mo
 - the model error per rollout step k against the true simulator from the same starts under the same actions (RMS
   in units of the real observations' std, and the absolute reward error), over training;
 - the ensemble's disagreement along the rollouts;
+- the target error: the algorithm's Bellman target on each imagined step against the one on the simulator's step
+  from the same state and action (``imagination/target_error_k<k>``);
 - the Bellman targets on imagined rows against real ones (mean and largest absolute value);
 - the greedy policy's evaluation return.
 
@@ -216,6 +218,9 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
             obs = np.nanmean(np.array([e["observation"] for e in part], dtype=float), axis=0)
             reward = np.nanmean(np.array([e["reward"] for e in part], dtype=float), axis=0)
             disagreement = np.nanmean(np.array([e["disagreement"] for e in part], dtype=float), axis=0)
+            nan = [np.nan] * len(obs)  # sets run before the target error was measured
+            target = np.nanmean(np.array([e.get("target", nan) for e in part], dtype=float), axis=0)
+            scale = np.nanmean(np.array([e.get("target_scale", nan) for e in part], dtype=float), axis=0)
         rows.append(
             {
                 "steps": f"{int(lo)}-{int(hi)}",
@@ -225,6 +230,9 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
                 "reward_error_kl": reward[-1],
                 "disagreement_k1": disagreement[0],
                 "disagreement_kl": disagreement[-1],
+                "target_error_k1": target[0],
+                "target_error_kl": target[-1],
+                "target_std_k1": scale[0],
                 "target_real": np.mean([t["real_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined": np.mean([t["imagined_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined_absmax": max((t["imagined_absmax"] for t in targets), default=np.nan),
@@ -327,7 +335,10 @@ def main() -> None:
             f"# Model error of {args.model} imagination on {args.env}\n\n{meta_markdown(meta)}\n\n"
             "Per span of training: the learned rollouts' error against the true simulator at the first and the last "
             "rollout step (RMS over rollouts and dimensions in units of the real observations' std; reward: mean "
-            "absolute error), the ensemble's disagreement there, and the Bellman targets on real and imagined rows.\n\n"
+            "absolute error), the ensemble's disagreement there, the target error (mean |y_imagined - y_true| of the "
+            "Bellman targets on the imagined step and on the simulator's step from the same state and action, at the "
+            "first and last rollout step, with the std of y_true at k = 1 as its scale), and the Bellman targets on "
+            "real and imagined rows.\n\n"
             f"{table}\n\nEvaluation returns (real samples: return): {returns}\n"
         )
     print(table)

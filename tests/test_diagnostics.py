@@ -5,6 +5,7 @@ disagreement, and the Bellman targets on imagined against real rows; looking cha
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_naf import NAF
@@ -23,8 +24,9 @@ class SimulatorAsLearned(LearnedDynamicsModel):
 
     is_fitted = True
 
-    def __init__(self, bias: float = 0.0) -> None:
+    def __init__(self, bias: float = 0.0, reward_bias: float = 0.0) -> None:
         self.env = gym.make(ENV).unwrapped
+        self.reward_bias = reward_bias
         self.state_dim = self.tangent_dim = 4
         self.action_dim = 1
         self.action_low, self.action_high = self.env.action_space.low, self.env.action_space.high
@@ -38,7 +40,7 @@ class SimulatorAsLearned(LearnedDynamicsModel):
         for state, action in zip(states, actions, strict=True):
             self.env.set_state(state[:2], state[2:])
             obs, reward, term, _, _ = self.env.step(action)
-            next_obs.append(obs + self.bias), rewards.append(reward), terminated.append(term)
+            next_obs.append(obs + self.bias), rewards.append(reward + self.reward_bias), terminated.append(term)
         return StepResult(np.array(next_obs), np.array(rewards), np.array(terminated))
 
     def linearize(self, states, actions):
@@ -78,6 +80,26 @@ def test_model_error_is_zero_for_the_simulator_and_not_for_a_biased_model(bias: 
     else:
         assert errors.observation[0] == pytest.approx(bias, rel=1e-6)  # one step: just the bias
         assert errors.observation[5] > errors.observation[0]  # then the drift compounds
+
+
+@pytest.mark.parametrize("bias, reward_bias", [(0.0, 0.0), (0.0, 0.25), (0.05, 0.0)])
+def test_target_error_is_the_difference_of_the_algorithm_s_own_targets(bias: float, reward_bias: float) -> None:
+    """y = r + gamma V'(x') on the imagined step against the simulator's: 0 for the simulator, the reward's bias for a
+    reward-biased model, gamma |V'(x' + b) - V'(x')| at k = 1 for an observation-biased one (V' computed here)."""
+    starts, truth = starts_and_truth()
+    algo = NAF("MlpPolicy", ENV, seed=0, gamma=0.9, **small())
+    rollouts = SimulatorAsLearned(bias, reward_bias).imagine(starts, policy, 3)
+    errors = rollout_errors(rollouts, truth, starts, np.ones(4), None, algo)
+    assert np.all(np.isfinite(errors.target)) and np.all(errors.target_scale > 0)
+    if bias == 0.0:
+        np.testing.assert_allclose(errors.target, reward_bias, atol=1e-5)
+    else:
+        imagined_next = th.as_tensor(rollouts.next_observations[:, 0], dtype=th.float32)
+        with th.no_grad():
+            shift = algo.naf_net_target.value(imagined_next) - algo.naf_net_target.value(imagined_next - bias)
+        expected = float(np.mean(np.abs(0.9 * shift.numpy().reshape(-1))))
+        assert expected > 1e-4 and errors.target[0] == pytest.approx(expected, rel=1e-4)
+    assert np.all(np.isnan(rollout_errors(rollouts, truth, starts, np.ones(4)).target))  # no algorithm: none
 
 
 def small() -> dict:
@@ -214,3 +236,17 @@ def test_rollout_disagreement_is_none_for_a_model_without_the_measure() -> None:
     )
     assert rollout_disagreement(rollouts, object(), np.zeros(2, dtype=int)) is None
     assert rollout_disagreement(rollouts, SimulatorAsLearned(), np.zeros(2, dtype=int)) is None  # the base class's None
+
+
+def test_sac_targets_leave_torch_s_generator_as_it_was() -> None:
+    """SAC's target samples an action; the diagnostics' targets must not move the training run's random stream."""
+    from stable_baselines3 import SAC
+
+    from sb3_naf.callbacks.diagnostics import bellman_targets
+
+    sac = SAC("MlpPolicy", ENV, seed=0, learning_starts=0, buffer_size=100, policy_kwargs={"net_arch": [8]})
+    sac.learn(20)
+    batch = sac.replay_buffer.sample(8)
+    state = th.get_rng_state()
+    first = bellman_targets(sac, batch)
+    assert th.equal(th.get_rng_state(), state) and th.isfinite(first).all()

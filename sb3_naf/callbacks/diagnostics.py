@@ -27,6 +27,12 @@ class RolloutErrors(NamedTuple):
     #: (l,) mean over rollouts of the model's disagreement (the ensemble's spread, the TVLG input distance; NaN for a
     #: model without one)
     disagreement: np.ndarray
+    #: (l,) mean |y_imagined - y_true| of the Bellman targets y = r + gamma (1 - terminated) V'(x') the algorithm would
+    #: regress onto for the imagined row and for the simulator's row from the same state and action (NaN without an
+    #: algorithm): what the model's error does to the targets, row by row
+    target: np.ndarray
+    #: (l,) std of the simulator's targets y_true at step k, the scale of :attr:`target`
+    target_scale: np.ndarray
 
 
 def replay_actions(actions: np.ndarray) -> Any:
@@ -52,6 +58,7 @@ def rollout_errors(
     starts: ImaginationStarts,
     observation_std: np.ndarray,
     learned_model: Any = None,
+    algorithm: Any = None,
 ) -> RolloutErrors:
     """
     Step the true simulator from the starts of ``imagined`` with its actions (open loop) and compare step by step.
@@ -61,6 +68,8 @@ def rollout_errors(
     :param starts: the starts both began from (with the simulator records the true model needs)
     :param observation_std: (obs_dim,) per-dimension std of the real observations, the error's scale
     :param learned_model: the learned model, for its disagreement (``LearnedDynamicsModel.disagreement``)
+    :param algorithm: the algorithm whose Bellman targets (:func:`bellman_targets`) on the imagined and the true next
+        steps are compared (None: no target error)
     :return: the errors per step k
     """
     length = imagined.actions.shape[1]
@@ -72,6 +81,8 @@ def rollout_errors(
     obs_error = np.full(length, np.nan)
     reward_error = np.full(length, np.nan)
     disagreement = np.full(length, np.nan)
+    target_error = np.full(length, np.nan)
+    target_scale = np.full(length, np.nan)
     n_compared = both.sum(axis=0)
     spread = None if learned_model is None else rollout_disagreement(imagined, learned_model, starts.time_steps)
     for k in range(length):
@@ -82,7 +93,41 @@ def rollout_errors(
         reward_error[k] = float(np.mean(np.abs(imagined.rewards[rows, k] - truth.rewards[rows, k])))
         if spread is not None:
             disagreement[k] = float(np.mean(spread[rows, k]))
-    return RolloutErrors(obs_error, reward_error, n_compared, disagreement)
+        if algorithm is not None:
+            y_imagined = step_targets(algorithm, imagined, rows, k)
+            y_true = step_targets(algorithm, truth, rows, k)
+            target_error[k] = float(np.mean(np.abs(y_imagined - y_true)))
+            target_scale[k] = float(np.std(y_true))
+    return RolloutErrors(obs_error, reward_error, n_compared, disagreement, target_error, target_scale)
+
+
+def step_targets(algorithm: Any, rollouts: ImaginedRollouts, rows: np.ndarray, k: int) -> np.ndarray:
+    """
+    The algorithm's Bellman targets for step ``k`` of the selected rollouts, normalised as its replay buffer would
+    normalise them (VecNormalize's observations and rewards).
+
+    :param algorithm: NAF, TD3, DDPG or SAC (:func:`bellman_targets`)
+    :param rollouts: arrays (m, l, ...)
+    :param rows: (m,) bool, the rollouts to take
+    :param k: the rollout step
+    :return: (rows.sum(),) targets
+    """
+    buffer, env = algorithm.replay_buffer, algorithm._vec_normalize_env
+    next_obs = buffer._normalize_obs(rollouts.next_observations[rows, k].astype(np.float32), env)
+    rewards = buffer._normalize_reward(rollouts.rewards[rows, k].astype(np.float32), env)
+    n = int(rows.sum())
+
+    def tensor(array: np.ndarray) -> th.Tensor:
+        return th.as_tensor(np.asarray(array, dtype=np.float32), device=algorithm.device)
+
+    batch = ReplayBufferSamples(
+        observations=tensor(next_obs),  # not read by the targets
+        actions=tensor(rollouts.actions[rows, k]),  # not read by the targets
+        next_observations=tensor(next_obs),
+        dones=tensor(rollouts.terminated[rows, k].reshape(n, 1)),
+        rewards=tensor(rewards.reshape(n, 1)),
+    )
+    return bellman_targets(algorithm, batch).cpu().numpy()
 
 
 @th.no_grad()
@@ -97,6 +142,13 @@ def bellman_targets(algorithm: Any, batch: ReplayBufferSamples) -> th.Tensor:
     :param batch: a minibatch as the buffer samples it (normalised under VecNormalize, as the algorithm sees it)
     :return: (B,) targets
     """
+    # SAC's sampled action draws from torch's generator: forked, so that looking changes no training run
+    device = th.device(getattr(algorithm, "device", "cpu"))
+    with th.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        return _bellman_targets(algorithm, batch)
+
+
+def _bellman_targets(algorithm: Any, batch: ReplayBufferSamples) -> th.Tensor:
     next_obs = batch.next_observations
     if hasattr(algorithm, "naf_net_target"):
         next_values = algorithm.naf_net_target.value(next_obs).reshape(-1)

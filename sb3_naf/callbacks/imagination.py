@@ -134,7 +134,9 @@ class ImaginationRolloutCallback(BaseCallback):
         batches, the batch's starts and actions are also stepped on the true simulator, and the error per rollout step
         k is logged (``imagination/model_error_k<k>``: RMS of (imagined - true) next observation over rollouts and
         dimensions, in units of the real observations' std; ``imagination/reward_error_k<k>``: mean absolute reward
-        error; ``imagination/disagreement_k<k>`` for an ensemble), kept in :attr:`model_errors`. None: off; off by
+        error; ``imagination/disagreement_k<k>`` for an ensemble; ``imagination/target_error_k<k>``: mean |y_imagined -
+        y_true| of the algorithm's Bellman targets on the imagined and the simulator's step), kept in
+        :attr:`model_errors`. None: off; off by
         itself where there is no simulator [sb3_naf: 10, about a tenth of a true-model rollout's cost per batch]
     :param target_freq: every this many env steps, the Bellman targets on a real and an imagined minibatch are logged
         (``imagination/target_q_real``, ``target_q_imagined``, and their largest absolute values ``..._absmax``),
@@ -539,7 +541,9 @@ class ImaginationRolloutCallback(BaseCallback):
         """The learned rollouts against the true simulator from the same starts under the same actions."""
         buffer, truth = self.algo.replay_buffer, self._truth
         assert buffer is not None and truth is not None
-        entry = record_model_errors(self.logger, rollouts, truth, starts, buffer, self.dynamics, self.model.num_timesteps)
+        entry = record_model_errors(
+            self.logger, rollouts, truth, starts, buffer, self.dynamics, self.model.num_timesteps, self.algo
+        )
         self.model_errors.append(entry)
 
     def _log_targets(self) -> None:

@@ -51,12 +51,14 @@ def record_model_errors(
     buffer: ReplayBuffer,
     dynamics: DynamicsModel | None,
     num_timesteps: int,
+    algorithm: OffPolicyAlgorithm | None = None,
 ) -> dict[str, Any]:
     """
     Steps the starts of a batch on the true simulator under the rollouts' actions and logs the error per rollout step
     k: ``imagination/model_error_k<k>`` (RMS of (imagined - true) next observation, in units of the real observations'
     std), ``imagination/reward_error_k<k>`` (mean absolute reward error), ``imagination/disagreement_k<k>`` (where the
-    model measures it).
+    model measures it) and, given the algorithm, ``imagination/target_error_k<k>`` (mean |y_imagined - y_true| of its
+    Bellman targets on the imagined and the simulator's step).
 
     :param logger: where to record
     :param rollouts: the learned model's rollouts of the batch
@@ -65,11 +67,13 @@ def record_model_errors(
     :param buffer: the real replay buffer (the std of its observations is the unit)
     :param dynamics: the learned model (its disagreement along the rollouts)
     :param num_timesteps: the algorithm's, stored in the entry
-    :return: ``{"num_timesteps", "observation", "reward", "n_compared", "disagreement"}`` (arrays over k = 1..l)
+    :param algorithm: the algorithm whose targets are compared (None: no target error)
+    :return: ``{"num_timesteps", "observation", "reward", "n_compared", "disagreement", "target", "target_scale"}``
+        (arrays over k = 1..l)
     """
     n = buffer.size() * buffer.n_envs
     real_std = buffer.observations[: buffer.size()].reshape(n, -1).std(axis=0)
-    errors = rollout_errors(rollouts, truth, starts, real_std, dynamics)
+    errors = rollout_errors(rollouts, truth, starts, real_std, dynamics, algorithm)
     entry = {"num_timesteps": num_timesteps, **errors._asdict()}
     for k in range(len(errors.observation)):
         if np.isfinite(errors.observation[k]):
@@ -77,6 +81,8 @@ def record_model_errors(
             logger.record(f"imagination/reward_error_k{k + 1}", float(errors.reward[k]))
         if np.isfinite(errors.disagreement[k]):
             logger.record(f"imagination/disagreement_k{k + 1}", float(errors.disagreement[k]))
+        if np.isfinite(errors.target[k]):
+            logger.record(f"imagination/target_error_k{k + 1}", float(errors.target[k]))
     return entry
 
 
