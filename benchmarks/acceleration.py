@@ -135,6 +135,7 @@ VARIANTS = (
     # the same with the prior's n0 = 1e4 on the last 40 episodes (_store<N>): about one linear model, whose action
     # response is closer to the simulator's (relative error 0.30 against 0.43, benchmarks/results/tvlg_fit_Peg-v0.md)
     "naf_imr_tvlg_anchor_tau_l1_prior10000_store40",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_prior10000_store40",
     "naf_ilqg0.5_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
@@ -148,6 +149,9 @@ LABELS = {
     "naf_imr_tvlg_anchor_tau_l1": "NAF + ImR (TVLG anchored on the real trajectory, l = 1), target rate per real step",
     "naf_imr_tvlg_anchor_tau_l1_prior10000_store40": "NAF + ImR (TVLG anchored on the real trajectory, l = 1, prior n0 "
     "= 1e4, fitted on the last 40 episodes), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_prior10000_store40": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real "
+    "trajectory, l = 5, iLQG on the quadratic reward fit, prior n0 = 1e4, fitted on the last 40 episodes), target rate "
+    "per real step",
     "naf_imr_mpc0.5": "NAF + ImR (true) + MPC-0.5",
     "naf_imr_mpc0.5_tau": "NAF + ImR (true) + MPC-0.5, target rate per real step",
     "naf_imr_mpc1": "NAF + ImR (true) + MPC-1",
