@@ -232,7 +232,7 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
                 "disagreement_kl": disagreement[-1],
                 "target_error_k1": target[0],
                 "target_error_kl": target[-1],
-                "target_std_k1": scale[0],
+                "target_true_abs_k1": scale[0],
                 "target_real": np.mean([t["real_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined": np.mean([t["imagined_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined_absmax": max((t["imagined_absmax"] for t in targets), default=np.nan),
@@ -337,7 +337,7 @@ def main() -> None:
             "rollout step (RMS over rollouts and dimensions in units of the real observations' std; reward: mean "
             "absolute error), the ensemble's disagreement there, the target error (mean |y_imagined - y_true| of the "
             "Bellman targets on the imagined step and on the simulator's step from the same state and action, at the "
-            "first and last rollout step, with the std of y_true at k = 1 as its scale), and the Bellman targets on "
+            "first and last rollout step, with the mean |y_true| at k = 1 as its scale), and the Bellman targets on "
             "real and imagined rows.\n\n"
             f"{table}\n\nEvaluation returns (real samples: return): {returns}\n"
         )

@@ -31,7 +31,7 @@ class RolloutErrors(NamedTuple):
     #: regress onto for the imagined row and for the simulator's row from the same state and action (NaN without an
     #: algorithm): what the model's error does to the targets, row by row
     target: np.ndarray
-    #: (l,) std of the simulator's targets y_true at step k, the scale of :attr:`target`
+    #: (l,) mean |y_true| of the simulator's targets at step k, the scale of :attr:`target`
     target_scale: np.ndarray
 
 
@@ -97,7 +97,7 @@ def rollout_errors(
             y_imagined = step_targets(algorithm, imagined, rows, k)
             y_true = step_targets(algorithm, truth, rows, k)
             target_error[k] = float(np.mean(np.abs(y_imagined - y_true)))
-            target_scale[k] = float(np.std(y_true))
+            target_scale[k] = float(np.mean(np.abs(y_true)))
     return RolloutErrors(obs_error, reward_error, n_compared, disagreement, target_error, target_scale)
 
 
