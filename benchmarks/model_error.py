@@ -221,6 +221,7 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
             nan = [np.nan] * len(obs)  # sets run before the target error was measured
             target = np.nanmean(np.array([e.get("target", nan) for e in part], dtype=float), axis=0)
             scale = np.nanmean(np.array([e.get("target_scale", nan) for e in part], dtype=float), axis=0)
+            bias = np.nanmean(np.array([e.get("target_bias", nan) for e in part], dtype=float), axis=0)
         rows.append(
             {
                 "steps": f"{int(lo)}-{int(hi)}",
@@ -232,6 +233,7 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
                 "disagreement_kl": disagreement[-1],
                 "target_error_k1": target[0],
                 "target_error_kl": target[-1],
+                "target_bias_k1": bias[0],
                 "target_true_abs_k1": scale[0],
                 "target_real": np.mean([t["real_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined": np.mean([t["imagined_mean"] for t in targets]) if targets else np.nan,
@@ -337,8 +339,8 @@ def main() -> None:
             "rollout step (RMS over rollouts and dimensions in units of the real observations' std; reward: mean "
             "absolute error), the ensemble's disagreement there, the target error (mean |y_imagined - y_true| of the "
             "Bellman targets on the imagined step and on the simulator's step from the same state and action, at the "
-            "first and last rollout step, with the mean |y_true| at k = 1 as its scale), and the Bellman targets on "
-            "real and imagined rows.\n\n"
+            "first and last rollout step, its signed mean y_imagined - y_true at k = 1, and the mean |y_true| at k = 1 "
+            "as its scale), and the Bellman targets on real and imagined rows.\n\n"
             f"{table}\n\nEvaluation returns (real samples: return): {returns}\n"
         )
     print(table)

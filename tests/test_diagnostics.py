@@ -93,6 +93,7 @@ def test_target_error_is_the_difference_of_the_algorithm_s_own_targets(bias: flo
     assert np.all(np.isfinite(errors.target)) and np.all(errors.target_scale > 0)
     if bias == 0.0:
         np.testing.assert_allclose(errors.target, reward_bias, atol=1e-5)
+        np.testing.assert_allclose(errors.target_bias, reward_bias, atol=1e-5)  # signed: the imagined look better
     else:
         imagined_next = th.as_tensor(rollouts.next_observations[:, 0], dtype=th.float32)
         with th.no_grad():

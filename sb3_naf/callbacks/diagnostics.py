@@ -33,6 +33,9 @@ class RolloutErrors(NamedTuple):
     target: np.ndarray
     #: (l,) mean |y_true| of the simulator's targets at step k, the scale of :attr:`target`
     target_scale: np.ndarray
+    #: (l,) mean y_imagined - y_true (signed: > 0 where the model's steps look better to the value function than the
+    #: simulator's)
+    target_bias: np.ndarray
 
 
 def replay_actions(actions: np.ndarray) -> Any:
@@ -83,6 +86,7 @@ def rollout_errors(
     disagreement = np.full(length, np.nan)
     target_error = np.full(length, np.nan)
     target_scale = np.full(length, np.nan)
+    target_bias = np.full(length, np.nan)
     n_compared = both.sum(axis=0)
     spread = None if learned_model is None else rollout_disagreement(imagined, learned_model, starts.time_steps)
     for k in range(length):
@@ -98,7 +102,8 @@ def rollout_errors(
             y_true = step_targets(algorithm, truth, rows, k)
             target_error[k] = float(np.mean(np.abs(y_imagined - y_true)))
             target_scale[k] = float(np.mean(np.abs(y_true)))
-    return RolloutErrors(obs_error, reward_error, n_compared, disagreement, target_error, target_scale)
+            target_bias[k] = float(np.mean(y_imagined - y_true))
+    return RolloutErrors(obs_error, reward_error, n_compared, disagreement, target_error, target_scale, target_bias)
 
 
 def step_targets(algorithm: Any, rollouts: ImaginedRollouts, rows: np.ndarray, k: int) -> np.ndarray:
