@@ -27,11 +27,11 @@ class RolloutErrors(NamedTuple):
     #: (l,) mean over rollouts of the model's disagreement (the ensemble's spread, the TVLG input distance; NaN for a
     #: model without one)
     disagreement: np.ndarray
-    #: (l,) mean |y_imagined - y_true| of the Bellman targets y = r + gamma (1 - terminated) V'(x') the algorithm would
+    #: (l,) mean ``|y_imagined - y_true|`` of the Bellman targets y = r + gamma (1 - terminated) V'(x') the algorithm would
     #: regress onto for the imagined row and for the simulator's row from the same state and action (NaN without an
     #: algorithm): what the model's error does to the targets, row by row
     target: np.ndarray
-    #: (l,) mean |y_true| of the simulator's targets at step k, the scale of :attr:`target`
+    #: (l,) mean ``|y_true|`` of the simulator's targets at step k, the scale of :attr:`target`
     target_scale: np.ndarray
     #: (l,) mean y_imagined - y_true (signed: > 0 where the model's steps look better to the value function than the
     #: simulator's)

@@ -134,10 +134,10 @@ class ImaginationRolloutCallback(BaseCallback):
         batches, the batch's starts and actions are also stepped on the true simulator, and the error per rollout step
         k is logged (``imagination/model_error_k<k>``: RMS of (imagined - true) next observation over rollouts and
         dimensions, in units of the real observations' std; ``imagination/reward_error_k<k>``: mean absolute reward
-        error; ``imagination/disagreement_k<k>`` for an ensemble; ``imagination/target_error_k<k>``: mean |y_imagined -
-        y_true| of the algorithm's Bellman targets on the imagined and the simulator's step), kept in
-        :attr:`model_errors`. None: off; off by
-        itself where there is no simulator [sb3_naf: 10, about a tenth of a true-model rollout's cost per batch]
+        error; ``imagination/disagreement_k<k>`` for an ensemble; ``imagination/target_error_k<k>``: mean absolute
+        difference of the algorithm's Bellman targets on the imagined and the simulator's step), kept in
+        :attr:`model_errors`. None: off; off by itself where there is no simulator [sb3_naf: 10, about a tenth of a
+        true-model rollout's cost per batch]
     :param target_freq: every this many env steps, the Bellman targets on a real and an imagined minibatch are logged
         (``imagination/target_q_real``, ``target_q_imagined``, and their largest absolute values ``..._absmax``),
         kept in :attr:`target_stats`; 0: off [sb3_naf: 1000, two forward passes]

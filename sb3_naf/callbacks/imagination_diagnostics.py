@@ -57,7 +57,7 @@ def record_model_errors(
     Steps the starts of a batch on the true simulator under the rollouts' actions and logs the error per rollout step
     k: ``imagination/model_error_k<k>`` (RMS of (imagined - true) next observation, in units of the real observations'
     std), ``imagination/reward_error_k<k>`` (mean absolute reward error), ``imagination/disagreement_k<k>`` (where the
-    model measures it) and, given the algorithm, ``imagination/target_error_k<k>`` (mean |y_imagined - y_true| of its
+    model measures it) and, given the algorithm, ``imagination/target_error_k<k>`` (mean ``|y_imagined - y_true|`` of its
     Bellman targets on the imagined and the simulator's step).
 
     :param logger: where to record
