@@ -137,6 +137,12 @@ VARIANTS = (
     "naf_imr_tvlg_anchor_tau_l1_prior10000_store40",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_prior10000_store40",
     "naf_ilqg0.5_fitexp",
+    # anchored at the true model's rollout length on Peg (l = 10 gave its 0.50x; l = 1 0.88x)
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l10_fitexp",
+    # the paper's switch-off (gripper: after 130 episodes): anchored l = 5 with iLQG-0.5 led plain NAF up to 3000 real
+    # steps on Peg and then levelled off below it (learned_models_anchor); _stop15 ends imagination after 15 of the
+    # algorithm's episodes (about 3000 real steps with the iLQG-x episodes)
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_stop15",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
 )
@@ -149,6 +155,10 @@ LABELS = {
     "naf_imr_tvlg_anchor_tau_l1": "NAF + ImR (TVLG anchored on the real trajectory, l = 1), target rate per real step",
     "naf_imr_tvlg_anchor_tau_l1_prior10000_store40": "NAF + ImR (TVLG anchored on the real trajectory, l = 1, prior n0 "
     "= 1e4, fitted on the last 40 episodes), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l10_fitexp": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 10, "
+    "iLQG on the quadratic reward fit), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_stop15": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = "
+    "5, iLQG on the quadratic reward fit, off after 15 of NAF's episodes), target rate per real step",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_prior10000_store40": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real "
     "trajectory, l = 5, iLQG on the quadratic reward fit, prior n0 = 1e4, fitted on the last 40 episodes), target rate "
     "per real step",
