@@ -222,6 +222,7 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
             target = np.nanmean(np.array([e.get("target", nan) for e in part], dtype=float), axis=0)
             scale = np.nanmean(np.array([e.get("target_scale", nan) for e in part], dtype=float), axis=0)
             bias = np.nanmean(np.array([e.get("target_bias", nan) for e in part], dtype=float), axis=0)
+            signal = np.nanmean(np.array([e.get("target_signal", nan) for e in part], dtype=float), axis=0)
         rows.append(
             {
                 "steps": f"{int(lo)}-{int(hi)}",
@@ -235,6 +236,8 @@ def phases(result: dict[str, Any], n_phases: int) -> list[dict[str, Any]]:
                 "target_error_kl": target[-1],
                 "target_bias_k1": bias[0],
                 "target_true_abs_k1": scale[0],
+                "target_signal_k1": signal[0],
+                "target_signal_kl": signal[-1],
                 "target_real": np.mean([t["real_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined": np.mean([t["imagined_mean"] for t in targets]) if targets else np.nan,
                 "target_imagined_absmax": max((t["imagined_absmax"] for t in targets), default=np.nan),
@@ -340,7 +343,10 @@ def main() -> None:
             "absolute error), the ensemble's disagreement there, the target error (mean |y_imagined - y_true| of the "
             "Bellman targets on the imagined step and on the simulator's step from the same state and action, at the "
             "first and last rollout step, its signed mean y_imagined - y_true at k = 1, and the mean |y_true| at k = 1 "
-            "as its scale), and the Bellman targets on real and imagined rows.\n\n"
+            "as its scale), the target signal (mean |y_true - y_recorded|: the simulator's targets under the imagined "
+            "actions against those under the episode's recorded actions from the same start, at the first and last "
+            "rollout step; blank where the starts carry no recorded continuation), and the Bellman targets on real and "
+            "imagined rows.\n\n"
             f"{table}\n\nEvaluation returns (real samples: return): {returns}\n"
         )
     print(table)

@@ -10,7 +10,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 
 from sb3_naf import NAF
 from sb3_naf.callbacks import ImaginationRolloutCallback
-from sb3_naf.callbacks.diagnostics import rollout_errors
+from sb3_naf.callbacks.diagnostics import replay_actions, rollout_errors, step_targets
 from sb3_naf.common.buffers import paper_schedule
 from sb3_naf.dynamics import EnsembleModel, ImaginationStarts, LearnedDynamicsModel, MujocoModel
 from sb3_naf.dynamics.base import StepResult
@@ -101,6 +101,36 @@ def test_target_error_is_the_difference_of_the_algorithm_s_own_targets(bias: flo
         expected = float(np.mean(np.abs(0.9 * shift.numpy().reshape(-1))))
         assert expected > 1e-4 and errors.target[0] == pytest.approx(expected, rel=1e-4)
     assert np.all(np.isnan(rollout_errors(rollouts, truth, starts, np.ones(4)).target))  # no algorithm: none
+
+
+@pytest.mark.parametrize("bias", [0.0, 0.05])
+def test_target_signal_is_the_imagined_actions_effect_on_the_simulator_s_targets(bias: float) -> None:
+    """|y_true - y_recorded|: 0 where the imagined actions are the recorded ones, else the difference of the simulator's
+    targets under the two action sequences from the same start (computed here), whatever the model's own error; NaN
+    from the first unrecorded step of a start on."""
+    starts, truth = starts_and_truth()
+    recorded = np.tile(np.array([0.3, -0.2, 0.1])[None, :, None], (5, 1, 1))
+    recorded[0, 1] = np.nan  # start 0: only its first step is recorded
+    with_reference = starts._replace(reference_actions=recorded)
+    algo = NAF("MlpPolicy", ENV, seed=0, gamma=0.9, **small())
+    model = SimulatorAsLearned(bias)
+    replayed = model.imagine(with_reference, replay_actions(np.nan_to_num(recorded)), 3)
+    errors = rollout_errors(replayed, truth, with_reference, np.ones(4), None, algo)
+    np.testing.assert_allclose(errors.target_signal, 0.0, atol=1e-5)  # imagined actions = recorded: nothing new
+
+    imagined = model.imagine(with_reference, policy, 3)
+    errors = rollout_errors(imagined, truth, with_reference, np.ones(4), None, algo)
+    on_truth = truth.imagine(starts, replay_actions(imagined.actions), 3)
+    on_record = truth.imagine(starts, replay_actions(np.nan_to_num(recorded)), 3)
+    for k in range(3):
+        rows = np.ones(5, bool) if k == 0 else np.arange(5) > 0
+        difference = step_targets(algo, on_truth, rows, k) - step_targets(algo, on_record, rows, k)
+        assert np.mean(np.abs(difference)) > 1e-5  # V' of an untrained net: small, not 0
+        assert errors.target_signal[k] == pytest.approx(np.mean(np.abs(difference)), rel=1e-4)
+    assert np.all(np.isnan(rollout_errors(imagined, truth, starts, np.ones(4), None, algo).target_signal))  # no record
+    shorter = starts._replace(reference_actions=recorded[:, :2])
+    signal = rollout_errors(imagined, truth, shorter, np.ones(4), None, algo).target_signal
+    assert np.isfinite(signal[:2]).all() and np.isnan(signal[2])
 
 
 def small() -> dict:

@@ -36,6 +36,11 @@ class RolloutErrors(NamedTuple):
     #: (l,) mean y_imagined - y_true (signed: > 0 where the model's steps look better to the value function than the
     #: simulator's)
     target_bias: np.ndarray
+    #: (l,) mean ``|y_true - y_recorded|``: the simulator's targets under the imagined actions against those under the
+    #: recorded actions of the start's episode, from the same start (NaN without the starts' recorded continuation,
+    #: ``ImaginationStarts.reference_actions``): what the imagined row tells the value function that replaying the
+    #: recorded step would not, the signal :attr:`target` is to be read against
+    target_signal: np.ndarray
 
 
 def replay_actions(actions: np.ndarray) -> Any:
@@ -72,7 +77,8 @@ def rollout_errors(
     :param observation_std: (obs_dim,) per-dimension std of the real observations, the error's scale
     :param learned_model: the learned model, for its disagreement (``LearnedDynamicsModel.disagreement``)
     :param algorithm: the algorithm whose Bellman targets (:func:`bellman_targets`) on the imagined and the true next
-        steps are compared (None: no target error)
+        steps are compared (None: no target error); with the starts' recorded continuations also the simulator's
+        targets under the recorded actions (:attr:`RolloutErrors.target_signal`)
     :return: the errors per step k
     """
     length = imagined.actions.shape[1]
@@ -87,6 +93,10 @@ def rollout_errors(
     target_error = np.full(length, np.nan)
     target_scale = np.full(length, np.nan)
     target_bias = np.full(length, np.nan)
+    target_signal = np.full(length, np.nan)
+    recorded, recorded_valid = None, np.zeros_like(both)
+    if algorithm is not None and starts.reference_actions is not None:
+        recorded, recorded_valid = _replay_recorded(truth_model, starts, length)
     n_compared = both.sum(axis=0)
     spread = None if learned_model is None else rollout_disagreement(imagined, learned_model, starts.time_steps)
     for k in range(length):
@@ -103,7 +113,33 @@ def rollout_errors(
             target_error[k] = float(np.mean(np.abs(y_imagined - y_true)))
             target_scale[k] = float(np.mean(np.abs(y_true)))
             target_bias[k] = float(np.mean(y_imagined - y_true))
-    return RolloutErrors(obs_error, reward_error, n_compared, disagreement, target_error, target_scale, target_bias)
+            with_recorded = rows & recorded_valid[:, k]
+            if recorded is not None and with_recorded.any():
+                y_recorded = step_targets(algorithm, recorded, with_recorded, k)
+                y_true_here = y_true[with_recorded[rows]]
+                target_signal[k] = float(np.mean(np.abs(y_true_here - y_recorded)))
+    return RolloutErrors(
+        obs_error, reward_error, n_compared, disagreement, target_error, target_scale, target_bias, target_signal
+    )
+
+
+def _replay_recorded(
+    truth_model: DynamicsModel, starts: ImaginationStarts, length: int
+) -> tuple[ImaginedRollouts, np.ndarray]:
+    """
+    The simulator from the starts under their episodes' recorded actions (the recorded continuation, re-simulated).
+
+    :return: the rollouts (m, l, ...) and (m, l) bool: step k is recorded (its action and all before it)
+    """
+    reference = np.asarray(starts.reference_actions, dtype=np.float64)
+    m = len(reference)
+    actions = np.zeros((m, length, reference.shape[-1]))
+    recorded = np.zeros((m, length), dtype=bool)
+    n = min(length, reference.shape[1])
+    recorded[:, :n] = np.cumprod(np.isfinite(reference[:, :n]).all(axis=-1), axis=1).astype(bool)
+    actions[:, :n] = np.where(recorded[:, :n, None], reference[:, :n], 0.0)  # past the recording: any action, unused
+    rollouts = truth_model.imagine(starts, replay_actions(actions), length)
+    return rollouts, recorded & rollouts.valid
 
 
 def step_targets(algorithm: Any, rollouts: ImaginedRollouts, rows: np.ndarray, k: int) -> np.ndarray:

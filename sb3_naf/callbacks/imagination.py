@@ -135,8 +135,10 @@ class ImaginationRolloutCallback(BaseCallback):
         k is logged (``imagination/model_error_k<k>``: RMS of (imagined - true) next observation over rollouts and
         dimensions, in units of the real observations' std; ``imagination/reward_error_k<k>``: mean absolute reward
         error; ``imagination/disagreement_k<k>`` for an ensemble; ``imagination/target_error_k<k>``: mean absolute
-        difference of the algorithm's Bellman targets on the imagined and the simulator's step), kept in
-        :attr:`model_errors`. None: off; off by itself where there is no simulator [sb3_naf: 10, about a tenth of a
+        difference of the algorithm's Bellman targets on the imagined and the simulator's step;
+        ``imagination/target_signal_k<k>``: mean absolute difference of the simulator's targets under the imagined
+        and under the episode's recorded actions from the same start, the size of what the imagined row adds to a
+        replay of the recorded one), kept in :attr:`model_errors`. None: off; off by itself where there is no simulator [sb3_naf: 10, about a tenth of a
         true-model rollout's cost per batch]
     :param target_freq: every this many env steps, the Bellman targets on a real and an imagined minibatch are logged
         (``imagination/target_q_real``, ``target_q_imagined``, and their largest absolute values ``..._absmax``),
@@ -519,7 +521,10 @@ class ImaginationRolloutCallback(BaseCallback):
         model = self.model
         m, length = _value(self.n_rollouts, model.num_timesteps), _value(self.rollout_length, model.num_timesteps)
         assert self.dynamics is not None
-        starts = self.sample_starts(m, length if self.dynamics.uses_reference_trajectory else 0)
+        due = self._truth is not None and self.n_batches % self.model_error_freq == 0  # type: ignore[operator]
+        # the recorded continuations: for a model that imagines along them, and for the diagnostics' target signal
+        with_reference = self.dynamics.uses_reference_trajectory or due
+        starts = self.sample_starts(m, length if with_reference else 0)
         if starts is None:
             return None
         start = time.perf_counter()
@@ -530,7 +535,6 @@ class ImaginationRolloutCallback(BaseCallback):
             self.n_cut_by_disagreement += n_cut
             self.logger.record("imagination/cut_by_disagreement", self.n_cut_by_disagreement)
         self.rollout_seconds += time.perf_counter() - start
-        due = self._truth is not None and self.n_batches % self.model_error_freq == 0  # type: ignore[operator]
         self.n_batches += 1
         if due:
             self._log_model_errors(starts, rollouts)

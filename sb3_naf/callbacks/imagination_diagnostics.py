@@ -58,7 +58,9 @@ def record_model_errors(
     k: ``imagination/model_error_k<k>`` (RMS of (imagined - true) next observation, in units of the real observations'
     std), ``imagination/reward_error_k<k>`` (mean absolute reward error), ``imagination/disagreement_k<k>`` (where the
     model measures it) and, given the algorithm, ``imagination/target_error_k<k>`` (mean ``|y_imagined - y_true|`` of its
-    Bellman targets on the imagined and the simulator's step).
+    Bellman targets on the imagined and the simulator's step) and ``imagination/target_signal_k<k>`` (mean
+    ``|y_true - y_recorded|``: the simulator's targets under the imagined against the recorded actions, where the
+    starts carry their recorded continuation).
 
     :param logger: where to record
     :param rollouts: the learned model's rollouts of the batch
@@ -68,8 +70,8 @@ def record_model_errors(
     :param dynamics: the learned model (its disagreement along the rollouts)
     :param num_timesteps: the algorithm's, stored in the entry
     :param algorithm: the algorithm whose targets are compared (None: no target error)
-    :return: ``{"num_timesteps", "observation", "reward", "n_compared", "disagreement", "target", "target_scale"}``
-        (arrays over k = 1..l)
+    :return: ``{"num_timesteps"}`` and the fields of :class:`~sb3_naf.callbacks.diagnostics.RolloutErrors` (arrays
+        over k = 1..l)
     """
     n = buffer.size() * buffer.n_envs
     real_std = buffer.observations[: buffer.size()].reshape(n, -1).std(axis=0)
@@ -83,6 +85,8 @@ def record_model_errors(
             logger.record(f"imagination/disagreement_k{k + 1}", float(errors.disagreement[k]))
         if np.isfinite(errors.target[k]):
             logger.record(f"imagination/target_error_k{k + 1}", float(errors.target[k]))
+        if np.isfinite(errors.target_signal[k]):
+            logger.record(f"imagination/target_signal_k{k + 1}", float(errors.target_signal[k]))
     return entry
 
 
