@@ -138,8 +138,8 @@ class ImaginationRolloutCallback(BaseCallback):
         difference of the algorithm's Bellman targets on the imagined and the simulator's step;
         ``imagination/target_signal_k<k>``: mean absolute difference of the simulator's targets under the imagined
         and under the episode's recorded actions from the same start, the size of what the imagined row adds to a
-        replay of the recorded one), kept in :attr:`model_errors`. None: off; off by itself where there is no simulator [sb3_naf: 10, about a tenth of a
-        true-model rollout's cost per batch]
+        replay of the recorded one), kept in :attr:`model_errors`. None: off; off by itself where there is no
+        simulator [sb3_naf: 10, about a tenth of a true-model rollout's cost per batch]
     :param target_freq: every this many env steps, the Bellman targets on a real and an imagined minibatch are logged
         (``imagination/target_q_real``, ``target_q_imagined``, and their largest absolute values ``..._absmax``),
         kept in :attr:`target_stats`; 0: off [sb3_naf: 1000, two forward passes]
