@@ -242,7 +242,7 @@ def action_response(
     refit_every: int,
     scale: np.ndarray,
     seed: int,
-) -> tuple[list[dict[str, Any]], dict[str, float]]:
+) -> tuple[list[dict[str, Any]], dict[str, float], list[dict[str, float]]]:
     """
     What each fit says the action does, against the simulator: at every held-out step (the next ``refit_every``
     episodes after a fit, their real states and actions), the response of the next observation to the action,
@@ -250,8 +250,11 @@ def action_response(
     :data:`ACTION_DELTA` from the recorded state). Imagination rollouts act with the policy's noisy actions, not the
     recorded ones: what the imagined rows add to the real ones is exactly this response.
 
-    :return: one row per fit kind (medians over held-out steps of ``response_errors``) and a check of the truth: the
-        largest difference between the simulator's next observation from the recorded state and the recorded one
+    :return: one row per fit kind (medians over held-out steps of ``response_errors``), a check of the truth (the
+        largest difference between the simulator's next observation from the recorded state and the recorded one) and,
+        for the benchmarks' fit, the error of its response to an action deviation du ~ N(0, :data:`DEVIATION_STD`^2)
+        against the deviation's own effect, by tenths of the deviation's Mahalanobis norm under the fit's action
+        precision at t (:func:`by_excitation`)
     """
     from sb3_naf.dynamics import TVLGModel
 
@@ -263,6 +266,8 @@ def action_response(
         ("one linear model on the last 10 episodes", 10, None),
     ]
     per_kind: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name, _, _ in fits}
+    deviations: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (error, signal, norm) of the benchmarks' fit
+    rng = np.random.default_rng(seed)
     truth_gap = 0.0
     obs_all, act_all, len_all = pad(episodes_obs, episodes_act)
     delta = ACTION_DELTA
@@ -285,7 +290,10 @@ def action_response(
                 model = TVLGModel.from_env(env, seed=seed, **kwargs)
                 model.fit(obs_all[begin:n], act_all[begin:n], lengths=len_all[begin:n])
                 dx = model.observation_dim
-                response = model.F[np.minimum(time, model.horizon - 1)][:, :, dx:]
+                steps = np.minimum(time, model.horizon - 1)
+                response = model.F[steps][:, :, dx:]
+                if name == fits[0][0]:
+                    deviations.append(deviation_errors(response, true_response, model.input_precision[steps], scale, rng))
             per_kind[name].append(response_errors(response, true_response, scale))
     rows = []
     for name, parts in per_kind.items():
@@ -300,7 +308,49 @@ def action_response(
                 "gain": float(np.median(merged["gain"])),
             }
         )
-    return rows, {"max_abs_next_observation_difference": truth_gap}
+    return rows, {"max_abs_next_observation_difference": truth_gap}, by_excitation(deviations)
+
+
+def deviation_errors(
+    response: np.ndarray, true_response: np.ndarray, input_precision: np.ndarray, scale: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    One action deviation du ~ N(0, :data:`DEVIATION_STD`^2) per step: the model's error on its effect, the effect
+    itself and how far du lies from the actions the fit saw at t.
+
+    :param response: (B, dx, du) the model's d x' / d u
+    :param true_response: (B, dx, du) the simulator's
+    :param input_precision: (B, dx + du, dx + du) the precision of the fit's inputs [x; u] at each step's t
+    :param scale: (dx,) observation units (std)
+    :return: per step (B,): ||(B - J) du|| and ||J du|| (std units), and sqrt(du^T Lambda_uu du / du) with Lambda_uu
+        the action block of the input precision (the spread of u the fit saw at t, given x)
+    """
+    du_dim = response.shape[2]
+    deviation = rng.normal(0.0, DEVIATION_STD, size=(len(response), du_dim))
+    error = np.linalg.norm(np.einsum("bij,bj->bi", response - true_response, deviation) / scale, axis=1)
+    signal = np.linalg.norm(np.einsum("bij,bj->bi", true_response, deviation) / scale, axis=1)
+    action_precision = input_precision[:, -du_dim:, -du_dim:]
+    norm = np.sqrt(np.maximum(np.einsum("bi,bij,bj->b", deviation, action_precision, deviation), 0.0) / du_dim)
+    return error, signal, norm
+
+
+def by_excitation(deviations: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> list[dict[str, float]]:
+    """:return: per tenth of the deviations' norm: its range, the steps, mean error, mean effect and their ratio"""
+    error, signal, norm = (np.concatenate(parts) for parts in zip(*deviations, strict=True))
+    bands = []
+    for lo, hi in itertools.pairwise(np.quantile(norm, np.linspace(0.0, 1.0, 11))):
+        rows_in = (norm >= lo) & (norm <= hi)
+        bands.append(
+            {
+                "norm_from": float(lo),
+                "norm_to": float(hi),
+                "steps": int(rows_in.sum()),
+                "error": float(np.mean(error[rows_in])),
+                "signal": float(np.mean(signal[rows_in])),
+                "ratio": float(np.mean(error[rows_in]) / np.mean(signal[rows_in])),
+            }
+        )
+    return bands
 
 
 #: std (env units) of the action deviations of the anchored-prediction check: about the difference of two draws of
@@ -446,7 +496,7 @@ def main() -> None:
                     "mean_distance": float(np.mean(distance[rows_in])),
                 }
             )
-    response_rows, truth_check = action_response(
+    response_rows, truth_check, excitation = action_response(
         env.unwrapped, episodes_obs, episodes_act, episodes_state, fit_points, args.refit_every, scale, args.seed
     )
     print("action response", response_rows, truth_check, flush=True)
@@ -480,6 +530,7 @@ def main() -> None:
         "per_dimension": per_dimension,
         "action_response": response_rows,
         "action_response_truth_check": truth_check,
+        "action_response_by_excitation": excitation,
         "anchored": anchored,
     }
     write_json(os.path.join(args.out, f"{tag}.json"), result)
@@ -545,6 +596,24 @@ def main() -> None:
                     f"{r['gain']:.3f}",
                 ]
                 for r in response_rows
+            ],
+        )
+        + "\n\nThe benchmarks' fit on an action deviation du ~ N(0, "
+        f"{DEVIATION_STD}^2) at each held-out step (about an imagined policy's noisy action against the recorded one): "
+        "the error of its predicted effect ||(B_t - J_true) du|| against the effect itself ||J_true du|| (std units, "
+        "means), by tenths of the deviation's Mahalanobis norm under the fit's action precision at t (the action "
+        "block of its input precision: how far du leaves the spread of the actions the fit saw there, given x):\n\n"
+        + markdown_table(
+            ["deviation norm", "steps", "error of the effect", "effect", "error / effect"],
+            [
+                [
+                    f"{b['norm_from']:.2f} - {b['norm_to']:.2f}",
+                    b["steps"],
+                    f"{b['error']:.3f}",
+                    f"{b['signal']:.3f}",
+                    f"{b['ratio']:.2f}",
+                ]
+                for b in excitation
             ],
         )
         + "\n\nPredictions under changed actions (the recorded ones plus N(0, "
