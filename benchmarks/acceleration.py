@@ -595,6 +595,8 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
     naf_spread_reeval = float(np.ptp([r["best_mean"] for r in naf_reeval])) if naf_reeval else np.nan
     table, records = [], []
     fig, ax = plt.subplots(figsize=(8, 4.8))
+    # more rows than the default cycle's 10 colours gave two rows one colour: tab20 and two line styles tell them apart
+    ax.set_prop_cycle(color=[plt.get_cmap("tab20")(i % 20) for i in range(40)], linestyle=["-", "--"] * 20)
     for variant in [v for v in args.variants if v in runs]:
         seed_runs = runs[variant]
         bests = np.array([max(row["eval_mean"] for row in rows) for rows in seed_runs])
@@ -668,10 +670,10 @@ def aggregate(args: argparse.Namespace, run_dir: str, speed: list[dict[str, Any]
     ax.set_xlabel(f"real episodes ({episode_length} steps; the algorithm's + MPC's)")
     ax.set_ylabel(f"evaluation return ({args.eval_episodes} episodes), mean ± std over seeds")
     ax.set_title(f"{args.env}: model-based acceleration")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    # below the axes: with a dozen rows a legend inside covered the curves
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.14), ncol=1, frameon=False)
     out = os.path.join(args.out, args.tag)
-    fig.savefig(out + ".png", dpi=110)
+    fig.savefig(out + ".png", dpi=110, bbox_inches="tight")
     header = [
         "run",
         "seeds",
