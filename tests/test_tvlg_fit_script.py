@@ -8,7 +8,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import tvlg_fit  # noqa: E402
+import tvlg_fit
 
 
 def test_deviation_errors_are_0_for_the_true_response_and_the_effect_for_twice_it() -> None:
