@@ -163,8 +163,9 @@ SUMMARY_HEADER = [
     "row: median episodes",
     "speed-up",
     "ImR (true): speed-up",
-    "recovered",
-    "target (recovered >= 0.5)",
+    "episodes / plain NAF's: bound, (1 + true's) / 2",
+    "recovered, (1 - row's) / (1 - true's)",
+    "half the true model's saving (row's episodes / NAF's <= bound)",
 ]
 
 
@@ -172,13 +173,18 @@ def summary_line(
     env_id: str, records: dict[str, dict[str, Any]], variant: str, true_row: str, budget_episodes: float
 ) -> list[str]:
     """
-    :return: the summary line of one learned-model row: the medians, its speed-up over plain NAF, the true model's, the
-        share of the true model's gain it recovers, (speed-up - 1) / (true speed-up - 1), and whether that is >= 0.5
-        (nan where the true model gives no speed-up)
+    :return: the summary line of one learned-model row: the medians, its speed-up over plain NAF, the true model's,
+        and the issue's target in episode ratios (row's and true model's episodes over plain NAF's, r and r_true): the
+        bound (1 + r_true) / 2, the share of the true model's saving the row recovers, (1 - r) / (1 - r_true), and
+        whether r <= the bound (the same as a share >= 0.5; nan where the true model saves nothing). In speed-ups
+        this share is not (s - 1) / (s_true - 1): that form, used here before, asked for r <= 2 r_true / (1 + r_true),
+        0.67 instead of 0.75 on Peg.
     """
     true_speed_up = speed_up(records, true_row)
     row_speed_up = speed_up(records, variant)
-    recovered = (row_speed_up - 1.0) / (true_speed_up - 1.0) if true_speed_up > 1.0 else float("nan")
+    ratio, true_ratio = 1.0 / row_speed_up, 1.0 / true_speed_up  # nan stays nan
+    bound = (1.0 + true_ratio) / 2.0 if true_speed_up > 1.0 else float("nan")
+    recovered = (1.0 - ratio) / (1.0 - true_ratio) if true_speed_up > 1.0 else float("nan")
     return [
         env_id,
         acceleration.LABELS.get(variant, variant),
@@ -186,8 +192,10 @@ def summary_line(
         episodes_cell(median_episodes(records.get(variant)), budget_episodes),
         speed_up_cell(records, variant, row_speed_up, budget_episodes),
         speed_up_cell(records, true_row, true_speed_up, budget_episodes),
+        f"{bound:.2f}",
         f"{recovered:.2f}",
-        "met" if recovered >= 0.5 else "missed",
+        # medians are whole or half episodes: a ratio equal to the bound meets it (1e-9: the division's rounding)
+        "met" if ratio <= bound + 1e-9 else "missed",
     ]
 
 
@@ -300,9 +308,10 @@ def main() -> None:
         )
         file.write("Speed-up over plain NAF in real episodes to plain NAF's threshold (medians over all seeds, a seed ")
         file.write("that did not reach the threshold counted as beyond the budget; nan: the median seed of NAF or of the ")
-        file.write("row did not reach it), and the share of the true-model speed-up that each learned-model row ")
-        file.write("recovers, (speed-up - 1) / (true speed-up - 1) (target, for ImR (TVLG) with iLQG-x: >= 0.5 on at least ")
-        file.write("two of the three tasks; nan where the true model gives no speed-up):\n\n")
+        file.write("row did not reach it), and the issue's target in episodes over plain NAF's (r for the row, r_true ")
+        file.write("for the true model): r <= (1 + r_true) / 2, i.e. the row recovers at least half the true model's saving, ")
+        file.write("(1 - r) / (1 - r_true) >= 0.5 (for ImR (TVLG) with iLQG-x, on at least two of the three tasks; nan ")
+        file.write("where the true model saves nothing):\n\n")
         file.write(markdown_table(header, summary) + "\n\n")
         for env_id, tag, table in sections:
             file.write(f"## {env_id}\n\n{table}\n\n![]({tag}.png)\n\n")

@@ -57,18 +57,22 @@ def test_rollout_length_suffix_and_the_tvlg_rows() -> None:
 
 
 def test_summary_line_recovers_the_share_of_the_true_models_gain() -> None:
-    # NAF 60 episodes, the true model 20 (3x), the row 30 (2x): half of the true model's gain, the target met
-    records = {"naf": record(60, 60, 70), "naf_imr_tau": record(20, 20, 30), "naf_ilqg0.5": record(30, 30, 40)}
+    # NAF 60 episodes, the true model 20 (r_true = 1/3), the row 40 (r = 2/3): the bound (1 + 1/3) / 2 = 2/3 is met
+    # exactly, half of the true model's 40 saved episodes
+    records = {"naf": record(60, 60, 70), "naf_imr_tau": record(20, 20, 30), "naf_ilqg0.5": record(40, 40, 45)}
     line = learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)
-    assert line == ["Peg", "NAF + iLQG-0.5 (TVLG)", "60", "30", "2.00", "3.00", "0.50", "met"]
-    records["naf_ilqg0.5"] = record(50, 40, 45)  # 60 / 45: a sixth of the gain
+    assert line == ["Peg", "NAF + iLQG-0.5 (TVLG)", "60", "40", "1.50", "3.00", "0.67", "0.50", "met"]
+    records["naf_ilqg0.5"] = record(50, 45, 45)  # 45 / 60 = 0.75 > 2/3: a quarter of the saving
     line = learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)
-    assert line[4:] == ["1.33", "3.00", "0.17", "missed"]
+    assert line[4:] == ["1.33", "3.00", "0.67", "0.37", "missed"]
+    records["naf_ilqg0.5"] = record(30, 30, 40)  # 30 / 60: three quarters of the saving
+    assert learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)[6:] == ["0.67", "0.75", "met"]
     records["naf_ilqg0.5"] = record(math.nan, math.nan, 45)  # its median seed beyond the budget
     assert learned_models.summary_line("Peg", records, "naf_ilqg0.5", "naf_imr_tau", 80)[3:] == [
         "> 80",
         "nan",
         "3.00",
+        "0.67",
         "nan",
         "missed",
     ]
