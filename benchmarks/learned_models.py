@@ -177,8 +177,7 @@ def summary_line(
         and the issue's target in episode ratios (row's and true model's episodes over plain NAF's, r and r_true): the
         bound (1 + r_true) / 2, the share of the true model's saving the row recovers, (1 - r) / (1 - r_true), and
         whether r <= the bound (the same as a share >= 0.5; nan where the true model saves nothing). In speed-ups
-        this share is not (s - 1) / (s_true - 1): that form, used here before, asked for r <= 2 r_true / (1 + r_true),
-        0.67 instead of 0.75 on Peg.
+        s = 1 / r this share is not (s - 1) / (s_true - 1), which asks for r <= 2 r_true / (1 + r_true).
     """
     true_speed_up = speed_up(records, true_row)
     row_speed_up = speed_up(records, variant)
