@@ -145,6 +145,12 @@ VARIANTS = (
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_stop15",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_fitexp",
     "naf_imr_tvlg_ilqg0.5_mean_tau_l3_cstarts_fitexp",
+    # what caps the anchored l = 5 + iLQG-0.5 row near 100 on CartpoleSwingup (learned_models_anchor_cartpole_8k): the
+    # same schedule with the simulator's rollouts (the TVLG model's ceiling at l = 5, with the same iLQG-0.5 episodes),
+    # the simulator at l = 5 without them, and the anchored rows' imagined store kept to one refit period's rows (_fresh)
+    "naf_imr_ilqg0.5_tau_l5_fitexp",
+    "naf_imr_tau_l5",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_fresh",
 )
 LABELS = {
     "naf": "NAF",
@@ -168,6 +174,11 @@ LABELS = {
     "naf_imr_mpc1_tau": "NAF + ImR (true) + MPC-1, target rate per real step",
     "naf_imr_ensemble": "NAF + ImR (ensemble; fitted before b06c1f0, the constant target in its loss)",
     "td3_imr": "TD3 + ImR (true)",
+    "naf_imr_ilqg0.5_tau_l5_fitexp": "NAF + ImR (true, l = 5) + iLQG-0.5 (TVLG, iLQG on the quadratic reward fit), "
+    "target rate per real step",
+    "naf_imr_tau_l5": "NAF + ImR (true, l = 5), target rate per real step",
+    "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_fresh": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 5, "
+    "iLQG on the quadratic reward fit, imagined store of one refit period), target rate per real step",
     "naf_imr_tvlg": "NAF + ImR (TVLG)",
     "naf_ilqg0.5": "NAF + iLQG-0.5 (TVLG)",
     "naf_imr_tvlg_ilqg0.5": "NAF + ImR + iLQG-0.5 (TVLG)",
