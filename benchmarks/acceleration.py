@@ -151,6 +151,10 @@ VARIANTS = (
     "naf_imr_ilqg0.5_tau_l5_fitexp",
     "naf_imr_tau_l5",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_fresh",
+    # the anchored form on the NN ensemble, whose action response is 3 to 9 times closer to the simulator's than the
+    # TVLG fit's on CartpoleSwingup (benchmarks/results/tvlg_fit_CartpoleSwingup-v0.md), with and without iLQG-0.5
+    "naf_imr_ensemble_known_anchor_tau_l5",
+    "naf_imr_ensemble_known_anchor_ilqg0.5_tau_l5_fitexp",
 )
 LABELS = {
     "naf": "NAF",
@@ -179,6 +183,10 @@ LABELS = {
     "naf_imr_tau_l5": "NAF + ImR (true, l = 5), target rate per real step",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_fresh": "NAF + ImR + iLQG-0.5 (TVLG anchored on the real trajectory, l = 5, "
     "iLQG on the quadratic reward fit, imagined store of one refit period), target rate per real step",
+    "naf_imr_ensemble_known_anchor_tau_l5": "NAF + ImR (ensemble anchored on the real trajectory, known reward, l = 5), "
+    "target rate per real step",
+    "naf_imr_ensemble_known_anchor_ilqg0.5_tau_l5_fitexp": "NAF + ImR (ensemble anchored on the real trajectory, known "
+    "reward, l = 5) + iLQG-0.5 (TVLG, iLQG on the quadratic reward fit), target rate per real step",
     "naf_imr_tvlg": "NAF + ImR (TVLG)",
     "naf_ilqg0.5": "NAF + iLQG-0.5 (TVLG)",
     "naf_imr_tvlg_ilqg0.5": "NAF + ImR + iLQG-0.5 (TVLG)",
@@ -320,7 +328,11 @@ def run_one(env_id: str, variant: str, seed: int, samples: int, args: argparse.N
     if dynamics is not None:
         parts = variant.split("_")
         model_arg: Any = {"true": "true", "tvlg": tvlg}.get(dynamics) or EnsembleModel.from_env(
-            gym.make(env_id), reward_fn="known" if "known" in parts else None, deterministic="mean" in parts
+            gym.make(env_id),
+            reward_fn="known" if "known" in parts else None,
+            deterministic="mean" in parts,
+            # _anchor: the recorded continuation plus the elite mean's predicted difference (sb3_naf.dynamics.anchored)
+            anchored_imagination="anchor" in parts,
         )
         # _from<N>: no rollout before N real steps (the model is still refitted), then one batch every l steps
         begin = _numbered_part(variant, "from") or 0

@@ -401,3 +401,37 @@ def closed_loop_rollouts(
         obs[idx], states[idx] = next_obs, result.next_states
         alive[idx] = ~terminated
     return out
+
+
+def reference_continuations(
+    starts: ImaginationStarts, length: int, observation_dim: int, action_dim: int, owner: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    The starts' recorded continuations, for a model that imagines deviations from the real trajectory
+    (``uses_reference_trajectory``).
+
+    :param starts: ``m`` starts with ``reference_observations`` and ``reference_actions`` of at least ``length`` steps
+    :param length: l
+    :param observation_dim: the flat observation size
+    :param action_dim: the action size
+    :param owner: the model's option, named in the errors (e.g. ``"TVLGModel(anchored_imagination=True)"``)
+    :return: observations (m, l + 1, observation_dim), actions (m, l, action_dim), both flat, and (m, l) whether step
+        k can be anchored (x_{t+k}, u_{t+k} and x_{t+k+1} recorded, and every step before it)
+    """
+    if starts.reference_observations is None or starts.reference_actions is None:
+        raise ValueError(
+            f"{owner} needs the starts' reference_observations and reference_actions (the recorded continuation of each "
+            "start's episode; ImaginationRolloutCallback supplies them)"
+        )
+    m = len(starts.observations)
+    obs = np.asarray(starts.reference_observations, dtype=np.float64).reshape(m, -1, observation_dim)
+    act = np.asarray(starts.reference_actions, dtype=np.float64).reshape(m, -1, action_dim)
+    if obs.shape[1] < length + 1 or act.shape[1] < length:
+        raise ValueError(
+            f"{owner} for {length} steps needs references of {length + 1} observations and {length} actions, got "
+            f"{obs.shape[1]} and {act.shape[1]}"
+        )
+    obs, act = obs[:, : length + 1], act[:, :length]
+    recorded = np.all(np.isfinite(act), axis=2) & np.all(np.isfinite(obs[:, 1:]), axis=2)
+    # a step is anchored only while every step before it was (the continuation is one contiguous stretch)
+    return obs, act, np.cumprod(recorded, axis=1).astype(bool)

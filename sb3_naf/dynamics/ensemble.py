@@ -37,7 +37,16 @@ from torch import nn
 # The names of the ensemble's sibling modules are importable from this one too (pickled models name the network's
 # classes here); the imports marked noqa: F401 are only these re-exports.
 from sb3_naf.dynamics import ensemble_io
-from sb3_naf.dynamics.base import BufferFittedModel, RewardExpansion, StepResult, as_batch
+from sb3_naf.dynamics.anchored import anchored_rollouts
+from sb3_naf.dynamics.base import (
+    BufferFittedModel,
+    ImaginationStarts,
+    ImaginedRollouts,
+    RewardExpansion,
+    RolloutPolicy,
+    StepResult,
+    as_batch,
+)
 from sb3_naf.dynamics.ensemble_args import check_spaces_and_sizes, env_arguments, reward_rule, termination_rule
 from sb3_naf.dynamics.ensemble_derivatives import MeanFunction, elite_mean_function, reward_derivatives, transition_jacobians
 from sb3_naf.dynamics.ensemble_io import SAVE_FORMAT  # noqa: F401
@@ -92,6 +101,10 @@ class EnsembleModel(BufferFittedModel):
         :meth:`load` again
     :param deterministic: :meth:`step` returns the elite-mean prediction instead of a sample (for planners such as
         iLQG, whose line search compares rollouts)
+    :param anchored_imagination: :meth:`imagine` steps from each start's recorded continuation with the elite mean's
+        predicted difference, x' = x'^real + g(x, u) - g(x^real, u^real) (:mod:`sb3_naf.dynamics.anchored`), instead of
+        sampling free rollouts; needs the starts' recorded continuations, which
+        :class:`~sb3_naf.callbacks.ImaginationRolloutCallback` supplies for such a model [sb3_naf: False, MBPO's form]
     :param seed: seed of the weight initialisation, of the data splits and bootstraps of :meth:`fit` and of the samples
         of :meth:`step`; ``None``: fresh entropy (a callback may then call :meth:`seed` with the algorithm's seed,
         see :attr:`user_seeded`)
@@ -117,6 +130,7 @@ class EnsembleModel(BufferFittedModel):
         env_kwargs: dict[str, Any] | None = None,
         reward_fn: ObservationRewardFn | str | None = None,
         deterministic: bool = False,
+        anchored_imagination: bool = False,
         seed: int | None = None,
         device: th.device | str = "auto",
     ) -> None:
@@ -137,6 +151,7 @@ class EnsembleModel(BufferFittedModel):
         self.batch_size = int(batch_size)
         self.logvar_penalty = float(logvar_penalty)
         self.deterministic = bool(deterministic)
+        self.anchored_imagination = bool(anchored_imagination)
         self.device = get_device(device)
         self.env_id = env_id
         self.env_kwargs = (
@@ -535,6 +550,44 @@ class EnsembleModel(BufferFittedModel):
         """
         next_obs, rewards = self.predict(states, actions, deterministic=self.deterministic)
         return StepResult(next_obs, rewards, np.asarray(self.termination_fn(next_obs), dtype=bool))
+
+    @property
+    def uses_reference_trajectory(self) -> bool:
+        """Whether :meth:`imagine` needs each start's recorded continuation (``anchored_imagination``)."""
+        return self.anchored_imagination
+
+    def imagine(self, starts: ImaginationStarts, policy: RolloutPolicy, length: int) -> ImaginedRollouts:
+        """
+        Closed-loop rollouts of ``length`` steps: :meth:`step` from the start observations (MBPO's), or with
+        ``anchored_imagination`` the recorded continuation plus the elite mean's predicted difference
+        (:func:`~sb3_naf.dynamics.anchored.anchored_rollouts`; rewards from ``reward_fn`` where given, else the learned
+        reward at (x, u)).
+
+        :param starts: ``m`` start points (with ``anchored_imagination`` also their recorded continuations)
+        :param policy: (obs, rollout indices) -> actions in env units
+        :param length: l
+        :return: the rollouts, arrays of shape (m, l, ...)
+        """
+        if not self.anchored_imagination:
+            return super().imagine(starts, policy, length)
+        self._require_fitted()
+
+        def reward(states: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+            if self.reward_fn is not None:
+                return np.asarray(self.reward_fn(states, actions, next_obs), dtype=np.float64)
+            return self.predict(states, actions, deterministic=True)[1]
+
+        return anchored_rollouts(
+            starts,
+            policy,
+            length,
+            self.mean_prediction,
+            reward,
+            lambda states, actions, next_obs: self.termination_fn(next_obs),
+            self.action_low,
+            self.action_high,
+            "EnsembleModel(anchored_imagination=True)",
+        )
 
     def reward(self, states: np.ndarray, actions: np.ndarray, next_states: np.ndarray) -> np.ndarray:
         """

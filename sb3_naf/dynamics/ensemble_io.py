@@ -55,6 +55,7 @@ def constructor_args(model: "EnsembleModel") -> dict[str, Any]:
         "env_kwargs": dict(model.env_kwargs),
         "reward_fn": "known" if model.reward_source == "known" else None,
         "deterministic": model.deterministic,
+        "anchored_imagination": model.anchored_imagination,
         "seed": model._seed,
     }
 

@@ -22,6 +22,7 @@ from sb3_naf.dynamics.base import (
     RolloutPolicy,
     StepResult,
     as_batch,
+    reference_continuations,
 )
 from sb3_naf.dynamics.rewards import observation_reward_fn
 from sb3_naf.dynamics.terminations import TERMINATION_KWARGS, observation_termination_fn
@@ -556,8 +557,12 @@ class TVLGModel(LearnedDynamicsModel):
             np.zeros((m, length), dtype=bool),
         )
         alive = time < self.horizon
-        reference = self._reference(starts, m, length) if self.anchored_imagination else None
         dx = self.observation_dim
+        reference = (
+            reference_continuations(starts, length, dx, self.action_dim, "TVLGModel(anchored_imagination=True)")
+            if self.anchored_imagination
+            else None
+        )
         for k in range(length):
             if reference is not None:  # the recorded continuation must reach x_{t+k+1}
                 alive &= reference[2][:, k]
@@ -595,28 +600,6 @@ class TVLGModel(LearnedDynamicsModel):
             time[idx] += 1
             alive[idx] = ~terminated & (time[idx] < self.horizon)
         return out
-
-    def _reference(self, starts: ImaginationStarts, m: int, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """
-        :return: the starts' recorded continuations, flat: observations (m, length + 1, dx), actions (m, length, du),
-            and (m, length) whether step k can be anchored (x_{t+k}, u_{t+k} and x_{t+k+1} recorded)
-        """
-        if starts.reference_observations is None or starts.reference_actions is None:
-            raise ValueError(
-                "anchored_imagination needs the starts' reference_observations and reference_actions (the recorded "
-                "continuation of each start's episode; ImaginationRolloutCallback supplies them)"
-            )
-        obs = np.asarray(starts.reference_observations, dtype=np.float64).reshape(m, -1, self.observation_dim)
-        act = np.asarray(starts.reference_actions, dtype=np.float64).reshape(m, -1, self.action_dim)
-        if obs.shape[1] < length + 1 or act.shape[1] < length:
-            raise ValueError(
-                f"anchored_imagination of {length} steps needs references of {length + 1} observations and {length} "
-                f"actions, got {obs.shape[1]} and {act.shape[1]}"
-            )
-        obs, act = obs[:, : length + 1], act[:, :length]
-        recorded = np.all(np.isfinite(act), axis=2) & np.all(np.isfinite(obs[:, 1:]), axis=2)
-        # a step is anchored only while every step before it was (the continuation is one contiguous stretch)
-        return obs, act, np.cumprod(recorded, axis=1).astype(bool)
 
     # -----------------------------------------------------------------------------------------------------------------
     # Persistence (the methods are in sb3_naf.dynamics.tvlg.persistence)
