@@ -233,6 +233,9 @@ def pooled_linear_response(episodes_obs: list[np.ndarray], episodes_act: list[np
     return weights[dx : dx + du].T
 
 
+ENSEMBLE_FIT = "NN ensemble (7 members, 5 elites), the elite mean's Jacobian, all earlier episodes"
+
+
 def action_response(
     env: Any,
     episodes_obs: list[np.ndarray],
@@ -246,9 +249,10 @@ def action_response(
     """
     What each fit says the action does, against the simulator: at every held-out step (the next ``refit_every``
     episodes after a fit, their real states and actions), the response of the next observation to the action,
-    d x' / d u (TVLG: the mean prediction's action block B_t of F_t; the simulator: central differences of
-    :data:`ACTION_DELTA` from the recorded state). Imagination rollouts act with the policy's noisy actions, not the
-    recorded ones: what the imagined rows add to the real ones is exactly this response.
+    d x' / d u (TVLG: the mean prediction's action block B_t of F_t; the ensemble: its elite mean's Jacobian; the
+    simulator: central differences of :data:`ACTION_DELTA` from the recorded state). Imagination rollouts act with
+    the policy's noisy actions, not the recorded ones: what the imagined rows add to the real ones is exactly this
+    response.
 
     :return: one row per fit kind (medians over held-out steps of ``response_errors``), a check of the truth (the
         largest difference between the simulator's next observation from the recorded state and the recorded one) and,
@@ -264,7 +268,13 @@ def action_response(
         ("TVLG, GMM prior, n0 = 1, N = 10", 10, {"prior": "gmm"}),
         ("one linear model on all earlier episodes", 10**9, None),
         ("one linear model on the last 10 episodes", 10, None),
+        # the anchored ensemble's response (sb3_naf.dynamics.anchored): an MBPO-size ensemble refitted, continuing
+        # from its weights as ImaginationRolloutCallback does, on all earlier transitions (its reward head on zeros)
+        (ENSEMBLE_FIT, 10**9, None),
     ]
+    from sb3_naf.dynamics import EnsembleModel
+
+    ensemble = EnsembleModel.from_env(env, seed=seed, device="cpu")
     per_kind: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name, _, _ in fits}
     deviations: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (error, signal, norm) of the benchmarks' fit
     rng = np.random.default_rng(seed)
@@ -283,7 +293,13 @@ def action_response(
         truth_gap = max(truth_gap, float(np.max(np.abs(true_next[inside] - nxt[inside]))) if inside.any() else 0.0)
         for name, window, kwargs in fits:
             begin = max(0, n - window)
-            if kwargs is None:
+            if name == ENSEMBLE_FIT:
+                earlier_obs = np.concatenate([o[:-1] for o in episodes_obs[:n]])
+                earlier_next = np.concatenate([o[1:] for o in episodes_obs[:n]])
+                ensemble.fit(earlier_obs, np.concatenate(episodes_act[:n]), earlier_next, np.zeros(len(earlier_obs)))
+                observations = np.concatenate([episodes_obs[e][:-1] for e in held])
+                response = ensemble.linearize(observations, act)[1]
+            elif kwargs is None:
                 block = pooled_linear_response(episodes_obs[begin:n], episodes_act[begin:n])
                 response = np.broadcast_to(block, true_response.shape)
             else:
