@@ -135,7 +135,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     callbacks: list[Any] = list(experiment.callbacks)
     if args.model == "ensemble":
         dynamics: Any = EnsembleModel.from_env(
-            gym.make(args.env), reward_fn="known" if args.known_reward else None, deterministic=args.mean_prediction
+            gym.make(args.env),
+            reward_fn="known" if args.known_reward else None,
+            deterministic=args.mean_prediction,
+            anchored_imagination=args.anchored,
         )
         kwargs: dict[str, Any] = {"model_train_freq": args.model_train_freq}
     elif args.model == "oracle":
@@ -301,7 +304,9 @@ def main() -> None:
     parser.add_argument("--prior-strength", type=float, default=1.0, help="TVLG: the prior's pseudo-samples n0")
     parser.add_argument("--controller-starts", action="store_true", help="TVLG: rollouts from the iLQG episodes only")
     parser.add_argument(
-        "--anchored", action="store_true", help="TVLG: TVLGModel(anchored_imagination=True), deviations from the recording"
+        "--anchored",
+        action="store_true",
+        help="TVLG or ensemble: anchored_imagination=True, deviations from the recording (sb3_naf.dynamics.anchored)",
     )
     parser.add_argument(
         "--fit-expansion", action="store_true", help="TVLG: KL-iLQG on the quadratic reward fit (expansion_reward='fit')"
