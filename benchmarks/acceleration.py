@@ -151,8 +151,9 @@ VARIANTS = (
     "naf_imr_ilqg0.5_tau_l5_fitexp",
     "naf_imr_tau_l5",
     "naf_imr_tvlg_ilqg0.5_anchor_tau_l5_fitexp_fresh",
-    # the anchored form on the NN ensemble, whose action response is 3 to 9 times closer to the simulator's than the
-    # TVLG fit's on CartpoleSwingup (benchmarks/results/tvlg_fit_CartpoleSwingup-v0.md), with and without iLQG-0.5
+    # the anchored form on the NN ensemble, whose action response is 4 times closer to the simulator's than the TVLG
+    # fit's on CartpoleSwingup (relative errors 0.28 and 1.16, benchmarks/results/tvlg_fit_CartpoleSwingup-v0.md),
+    # with and without iLQG-0.5
     "naf_imr_ensemble_known_anchor_tau_l5",
     "naf_imr_ensemble_known_anchor_ilqg0.5_tau_l5_fitexp",
 )

@@ -9,9 +9,9 @@ with g the model's mean prediction of the next observation. Where the imagined i
 is the recorded transition exactly; the model's error at the data (its bias, which a free rollout adds at every step)
 cancels, and what the model contributes is how the next observation changes with the input. That is what an imagined
 row tells the value function beyond the real one. Measured on CartpoleSwingup-v0 against the simulator (central
-differences from the recorded states, benchmarks/tvlg_fit.py's action-response table): the ensemble's Jacobian
-d x' / d u is off by 0.13 to 0.40 of the true response, where the TVLG fit's B_t is off by 1.1 to 1.2 (worse than
-predicting no response at all).
+differences from the recorded states; benchmarks/results/tvlg_fit_CartpoleSwingup-v0.md, medians over the held-out
+steps): the ensemble's Jacobian d x' / d u is off by 0.28 of the true response, where the TVLG fit's B_t is off by
+1.16 (worse than predicting no response at all).
 """
 
 from collections.abc import Callable
