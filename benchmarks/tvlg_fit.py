@@ -260,7 +260,7 @@ def action_response(
         against the deviation's own effect, by tenths of the deviation's Mahalanobis norm under the fit's action
         precision at t (:func:`by_excitation`)
     """
-    from sb3_naf.dynamics import TVLGModel
+    from sb3_naf.dynamics import EnsembleModel, TVLGModel
 
     fits: list[tuple[str, int, dict[str, Any] | None]] = [
         ("TVLG, global prior, n0 = 1, N = 10 (the benchmarks' fit)", 10, {}),
@@ -272,8 +272,6 @@ def action_response(
         # from its weights as ImaginationRolloutCallback does, on all earlier transitions (its reward head on zeros)
         (ENSEMBLE_FIT, 10**9, None),
     ]
-    from sb3_naf.dynamics import EnsembleModel
-
     ensemble = EnsembleModel.from_env(env, seed=seed, device="cpu")
     per_kind: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name, _, _ in fits}
     deviations: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (error, signal, norm) of the benchmarks' fit

@@ -522,8 +522,15 @@ class EnsembleModel(BufferFittedModel):
         return next_obs, rewards
 
     def mean_prediction(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """:return: the elite-mean next observation, (B, obs_dim)"""
-        return self.predict(states, actions, deterministic=True)[0]
+        """
+        The elite-mean next observation, as ``predict``'s, without its rewards: anchored imagination calls this on
+        every imagined step, where a ``reward_fn`` would be evaluated for nothing.
+
+        :return: (B, obs_dim)
+        """
+        states, actions = self._check(states, actions)
+        mean, _ = self._elite_outputs(states, actions)
+        return states + mean.mean(axis=0)[:, : self.state_dim]
 
     def disagreement(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:  # type: ignore[override]
         """
